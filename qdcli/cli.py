@@ -1,0 +1,36 @@
+"""The `qd` command line: parses, prints, and maps QdError to one line + exit code.
+
+Sub-command groups live in cli_<group>.py files; each only parses and prints, the
+work is done by library modules that tests call directly.
+"""
+
+from __future__ import annotations
+
+import typer
+from typer.core import TyperGroup
+
+from qdcli.cli_config import config_app
+from qdcli.cli_maps import maps_app
+from qdcli.errors import QdError
+
+
+class _QdGroup(TyperGroup):
+    """Root group: every QdError raised by any sub-command becomes one line, exit 2."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except QdError as err:
+            typer.echo(f"qd: error: {err}", err=True)
+            raise typer.Exit(2) from None
+
+
+app = typer.Typer(
+    cls=_QdGroup,
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    help="qd: modular reinforcement learning (Q-decomposition) in Doom.",
+)
+app.add_typer(maps_app, name="maps")
+app.add_typer(config_app, name="config")
