@@ -1,0 +1,438 @@
+"""The Q-decomposition agent (modular Sarsa(0)), thesis 3.4 Algorithm 3.
+
+Each module j is a linear action-value function over its own binary sparse features:
+Q_j(s, a) = w_j[a] · x_j(s), with w_j of shape (n_actions, n_features_j). A state's
+features are given per module as an int array of the *active* indices (the 1s of
+x_j(s)), so Q_j(s, a) = w_j[a, idx].sum() and the gradient of Q_j(s, a) is 1 on the
+active indices of row a and 0 elsewhere.
+
+The arbitrator picks a = argmax_a Σ_j Q_j(s, a), ε-greedy, ties uniformly at random.
+Every module then learns with Sarsa on its own reward, bootstrapping on the action the
+arbitrator actually takes next (on-policy, which removes the "illusion of control"):
+
+    w_j[a, idx_s] += α (r_j + γ Q_j(s', a') − Q_j(s, a))      (target r_j at a terminal)
+
+Dopamine-style, the runner owns the loop and the agent speaks three verbs:
+`begin_episode(x) -> a`, `step(r, x', ...) -> a'`, `end_episode(r, ...)`; `act(x)`
+chooses without touching any episode state (evaluation). A single-module agent
+(pretraining) is the same class with one module.
+
+Feature index arrays must hold unique, in-range, non-negative indices (binary features:
+a duplicate would count twice in Q but be updated once).
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from qdcli.config import AgentConfig
+from qdcli.errors import QdError
+
+Features = Sequence[np.ndarray]  # one int array of active indices per module
+
+
+def _normalise_bias(index: int | None, n_features: int, where: str) -> int | None:
+    """A bias column index in [0, n_features), accepting Python-style negatives."""
+    if index is None:
+        return None
+    i = int(index)
+    if i < 0:
+        i += n_features
+    if not 0 <= i < n_features:
+        raise QdError(f"{where}: bias index {index} is outside 0..{n_features - 1}")
+    return i
+
+
+def transfer_weights(
+    src: np.ndarray,
+    src_bias_index: int | None,
+    dst_n_features: int,
+    dst_bias_index: int | None,
+    *,
+    fill: float = 0.0,
+) -> np.ndarray:
+    """Re-lay one module's weights from a source feature layout into a destination one.
+
+    Finetuning starts the combined agent from pretrained single-module agents. Both
+    layouts are "the module's grid features in the same order, plus optionally one
+    constant bias feature at some column"; only the bias differs: pretraining uses it
+    (thesis 6.3), the combined agent may not.
+
+    src: (n_actions, n_src) weights; src_bias_index: its bias column or None.
+    dst_n_features: the destination's feature count; dst_bias_index: its bias column or None.
+    fill: the destination bias weights when the source has no bias column. 0 keeps every
+        Q value of the source exactly (a weight on an always-on feature shifts Q).
+    Returns a new float64 array (n_actions, dst_n_features): the grid columns copied in
+    order, the source's bias column moved to dst_bias_index (kept) or dropped.
+    Raises QdError when the grid parts have different sizes.
+    """
+    src = np.asarray(src, dtype=np.float64)
+    if src.ndim != 2:
+        raise QdError(f"pretrained weights must be 2-D (actions, features), got shape {src.shape}")
+    n_actions, n_src = src.shape
+    sb = _normalise_bias(src_bias_index, n_src, "source weights")
+    db = _normalise_bias(dst_bias_index, dst_n_features, "destination layout")
+    src_grid = n_src - (sb is not None)
+    dst_grid = dst_n_features - (db is not None)
+    if src_grid != dst_grid:
+        raise QdError(
+            f"pretrained weights have {src_grid} grid features (+bias: {sb is not None}), "
+            f"the agent's module expects {dst_grid} (+bias: {db is not None})"
+        )
+    grid = src if sb is None else np.delete(src, sb, axis=1)
+    if db is None:
+        return np.ascontiguousarray(grid)
+    bias = src[:, sb] if sb is not None else np.full(n_actions, float(fill))
+    return np.insert(grid, db, bias, axis=1)
+
+
+class QDecompositionAgent:
+    """Modular Sarsa(0) over binary sparse features; see the module docstring.
+
+    module_names: one name per module, e.g. config.MODULE_NAMES, or one for pretraining.
+    n_features: features per module (including its bias feature, if any).
+    n_actions: size of the discrete action set (action index = button index).
+    gamma: discount in [0, 1] (the thesis does not give it; the config does).
+    init_weight: every weight starts here (thesis: 1.0).
+    bias_index: per module, the column of its constant bias feature, or None. Only used
+        to decide when a module "has signal" for the obey statistics.
+    rng: the agent's own generator (ε draws and tie breaks); its state is checkpointed,
+        so do not share it with other consumers.
+    """
+
+    def __init__(
+        self,
+        module_names: Sequence[str],
+        n_features: Sequence[int],
+        n_actions: int,
+        *,
+        gamma: float,
+        init_weight: float = 1.0,
+        bias_index: Sequence[int | None] | None = None,
+        rng: np.random.Generator,
+    ) -> None:
+        names = tuple(str(n) for n in module_names)
+        sizes = tuple(int(n) for n in n_features)
+        if not names:
+            raise QdError("the agent needs at least one module")
+        if len(set(names)) != len(names):
+            raise QdError(f"module names must be unique, got {list(names)}")
+        if len(sizes) != len(names):
+            raise QdError(f"{len(names)} module names but {len(sizes)} feature counts")
+        if any(n < 1 for n in sizes):
+            raise QdError(f"every module needs at least one feature, got {list(sizes)}")
+        if int(n_actions) < 1:
+            raise QdError(f"n_actions must be at least 1, got {n_actions}")
+        if not 0.0 <= gamma <= 1.0:
+            raise QdError(f"gamma must be in [0, 1], got {gamma}")
+        if bias_index is None:
+            bias_index = [None] * len(names)
+        if len(bias_index) != len(names):
+            raise QdError(f"{len(names)} modules but {len(bias_index)} bias indices")
+
+        self._names = names
+        self._sizes = sizes
+        self._n_actions = int(n_actions)
+        self._gamma = float(gamma)
+        self._init_weight = float(init_weight)
+        self._bias = tuple(
+            _normalise_bias(b, n, f"module '{name}'")
+            for b, n, name in zip(bias_index, sizes, names, strict=True)
+        )
+        self._rng = rng
+        self._w = [np.full((self._n_actions, n), self._init_weight) for n in sizes]
+        # In-episode state: s (features, copied) and a, set by begin_episode/step.
+        self._features: list[np.ndarray] | None = None
+        self._action: int | None = None
+        # Obey statistics of the current episode, per module (plain lists: cheap ++).
+        self._signal_steps = [0] * len(names)
+        self._obeyed_steps = [0] * len(names)
+
+    @classmethod
+    def from_config(
+        cls,
+        config: AgentConfig,
+        module_names: Sequence[str],
+        n_features: Sequence[int],
+        n_actions: int,
+        *,
+        bias_index: Sequence[int | None] | None = None,
+        rng: np.random.Generator,
+    ) -> QDecompositionAgent:
+        """The agent with gamma and init_weight from the experiment's [agent] table."""
+        return cls(
+            module_names,
+            n_features,
+            n_actions,
+            gamma=config.gamma,
+            init_weight=config.init_weight,
+            bias_index=bias_index,
+            rng=rng,
+        )
+
+    # ----------------------------------------------------------------- properties
+
+    @property
+    def module_names(self) -> tuple[str, ...]:
+        return self._names
+
+    @property
+    def n_features(self) -> tuple[int, ...]:
+        return self._sizes
+
+    @property
+    def n_actions(self) -> int:
+        return self._n_actions
+
+    @property
+    def bias_index(self) -> tuple[int | None, ...]:
+        return self._bias
+
+    @property
+    def weights(self) -> dict[str, np.ndarray]:
+        """Copies of the weights, name -> float64 (n_actions, n_features_j)."""
+        return {name: w.copy() for name, w in zip(self._names, self._w, strict=True)}
+
+    def set_weights(self, name: str, weights: np.ndarray) -> None:
+        """Replace one module's weights (e.g. from a pretrained agent, see
+        `transfer_weights`). weights: (n_actions, n_features_j); copied as float64."""
+        if name not in self._names:
+            raise QdError(f"unknown module '{name}'; the agent has {list(self._names)}")
+        j = self._names.index(name)
+        arr = np.asarray(weights)
+        expected = (self._n_actions, self._sizes[j])
+        if arr.shape != expected:
+            raise QdError(
+                f"weights for module '{name}' have shape {arr.shape}, expected {expected} "
+                "(actions, features)"
+            )
+        if not np.all(np.isfinite(arr)):
+            raise QdError(f"weights for module '{name}' contain NaN or infinity")
+        self._w[j] = np.array(arr, dtype=np.float64, order="C")
+
+    # ------------------------------------------------------------------ Q values
+
+    def module_q(self, features: Features) -> np.ndarray:
+        """Per-module action values Q_j(s, ·): float64 (n_modules, n_actions)."""
+        feats = self._checked(features)
+        return np.stack(
+            [w.take(f, axis=1).sum(axis=1) for w, f in zip(self._w, feats, strict=True)]
+        )
+
+    def q(self, features: Features) -> np.ndarray:
+        """The arbitrator's combined action values Σ_j Q_j(s, ·): float64 (n_actions,)."""
+        return self.module_q(features).sum(axis=0)
+
+    # --------------------------------------------------------------------- verbs
+
+    def begin_episode(self, features: Features, epsilon: float) -> int:
+        """Start an episode in state s (features per module); returns the first action.
+
+        Resets the episode's obey statistics. Features are range-checked here (once per
+        episode, so a wrong layout fails loudly) and copied: the caller may reuse buffers.
+        """
+        self._signal_steps = [0] * len(self._names)
+        self._obeyed_steps = [0] * len(self._names)
+        feats = self._checked(features)
+        action, _ = self._choose(feats, epsilon, self._rng, record=True)
+        self._features = feats
+        self._action = action
+        return action
+
+    def step(
+        self,
+        rewards: np.ndarray,
+        features: Features,
+        *,
+        alpha: float,
+        epsilon: float,
+        learn: bool = True,
+    ) -> int:
+        """One non-terminal transition: the last action gave `rewards` and led to s'.
+
+        rewards: (n_modules,) per-module rewards r_j for (s, a, s'), module order.
+        features: s' per module. Chooses a' with the current weights first (Sarsa), then,
+        if `learn`, updates every module with (s, a, r_j, s', a'); then s, a <- s', a'.
+        Returns a'. With learn=False no weight is touched.
+        """
+        if self._features is None:
+            raise RuntimeError("step() before begin_episode()")
+        r = self._rewards(rewards)
+        feats = self._copy(features)
+        next_action, next_q = self._choose(feats, epsilon, self._rng, record=True)
+        if learn:
+            a = self._action
+            g = self._gamma
+            for w, f, q_next, r_j in zip(self._w, self._features, next_q, r, strict=True):
+                row = w[a]  # a view: the update writes through to w
+                active = row[f]  # w_j[a, idx_s], gathered once
+                row[f] = active + alpha * (r_j + g * q_next[next_action] - active.sum())
+        self._features = feats
+        self._action = next_action
+        return next_action
+
+    def end_episode(self, rewards: np.ndarray, *, alpha: float, learn: bool = True) -> None:
+        """The last action gave `rewards` and ended the episode: target = r_j alone.
+
+        rewards: (n_modules,). The obey statistics stay readable until begin_episode.
+        """
+        if self._features is None:
+            raise RuntimeError("end_episode() before begin_episode()")
+        r = self._rewards(rewards)
+        if learn:
+            a = self._action
+            for w, f, r_j in zip(self._w, self._features, r, strict=True):
+                row = w[a]
+                active = row[f]
+                row[f] = active + alpha * (r_j - active.sum())
+        self._features = None
+        self._action = None
+
+    def act(
+        self, features: Features, epsilon: float, *, rng: np.random.Generator | None = None
+    ) -> int:
+        """Choose an action in s without learning and without touching episode state or
+        obey statistics (frozen evaluation). rng: where ε draws and tie breaks come from;
+        default the agent's own. Pass a separate evaluation generator so that how much
+        is evaluated does not change the training trajectory."""
+        action, _ = self._choose(
+            self._copy(features), epsilon, self._rng if rng is None else rng, record=False
+        )
+        return action
+
+    def episode_obey_rates(self) -> dict[str, float]:
+        """Per module: the fraction of this episode's action choices (begin_episode and
+        step, exploratory ones included) at which the module had signal and the chosen
+        action was one of its own greedy actions. A module has signal when it has an
+        active feature other than its bias feature. NaN if it never had signal."""
+        return {
+            name: (obeyed / signal if signal else float("nan"))
+            for name, signal, obeyed in zip(
+                self._names, self._signal_steps, self._obeyed_steps, strict=True
+            )
+        }
+
+    def episode_obey_counts(self) -> dict[str, tuple[int, int]]:
+        """Per module: (steps with signal, of which obeyed) this episode; for pooling."""
+        return {
+            name: (signal, obeyed)
+            for name, signal, obeyed in zip(
+                self._names, self._signal_steps, self._obeyed_steps, strict=True
+            )
+        }
+
+    # ---------------------------------------------------------------- checkpoint
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue bit-identically: weights, the rng state, the
+        current (s, a) of an unfinished episode and its obey counters. Plain Python and
+        numpy values (copies), picklable."""
+        return {
+            "module_names": list(self._names),
+            "n_features": list(self._sizes),
+            "n_actions": self._n_actions,
+            "bias_index": list(self._bias),
+            "weights": self.weights,
+            "rng": copy.deepcopy(self._rng.bit_generator.state),
+            "features": None if self._features is None else [f.copy() for f in self._features],
+            "action": self._action,
+            "signal_steps": list(self._signal_steps),
+            "obeyed_steps": list(self._obeyed_steps),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a `state_dict()`. The agent's layout (modules, features, actions) must
+        match; gamma and init_weight come from the constructor (the config)."""
+        try:
+            layout = (
+                tuple(state["module_names"]),
+                tuple(int(n) for n in state["n_features"]),
+                int(state["n_actions"]),
+            )
+            weights = state["weights"]
+            rng_state = state["rng"]
+            features = state["features"]
+            action = state["action"]
+            signal = [int(x) for x in state["signal_steps"]]
+            obeyed = [int(x) for x in state["obeyed_steps"]]
+        except (KeyError, TypeError, ValueError) as e:
+            raise QdError(f"agent checkpoint is incomplete or corrupt ({e!r})") from None
+        if layout != (self._names, self._sizes, self._n_actions):
+            raise QdError(
+                f"agent checkpoint has modules {list(layout[0])} with features "
+                f"{list(layout[1])} and {layout[2]} actions; this agent has "
+                f"{list(self._names)}, {list(self._sizes)}, {self._n_actions}"
+            )
+        kind = rng_state.get("bit_generator") if isinstance(rng_state, dict) else None
+        if kind != type(self._rng.bit_generator).__name__:
+            raise QdError(
+                f"agent checkpoint rng is {kind}, "
+                f"this agent's is {type(self._rng.bit_generator).__name__}"
+            )
+        for name in self._names:
+            self.set_weights(name, weights[name])
+        self._rng.bit_generator.state = copy.deepcopy(rng_state)
+        self._features = None if features is None else self._checked(features)
+        self._action = None if action is None else int(action)
+        self._signal_steps = signal
+        self._obeyed_steps = obeyed
+
+    # ------------------------------------------------------------------ internals
+
+    def _choose(
+        self, feats: list[np.ndarray], epsilon: float, rng: np.random.Generator, record: bool
+    ) -> tuple[int, list[np.ndarray]]:
+        """ε-greedy arbitration in s; returns (action, per-module Q_j(s, ·) arrays)."""
+        # take() is the cheapest gather here; Q_j(s, ·) for all actions in one call.
+        qs = [w.take(f, axis=1).sum(axis=1) for w, f in zip(self._w, feats, strict=True)]
+        if epsilon > 0.0 and rng.random() < epsilon:
+            action = int(rng.integers(self._n_actions))
+        else:
+            total = qs[0]
+            for q_j in qs[1:]:
+                total = total + q_j
+            # Exact float ties are common (all weights start equal): break them uniformly.
+            # Python lists beat numpy for ~6 actions.
+            values = total.tolist()
+            best = max(values)
+            ties = [i for i, v in enumerate(values) if v == best]
+            action = ties[0] if len(ties) == 1 else ties[int(rng.integers(len(ties)))]
+        if record:
+            for j, (f, b, q_j) in enumerate(zip(feats, self._bias, qs, strict=True)):
+                # Unique indices: more than one active, or one that is not the bias.
+                if f.size > 1 or (f.size == 1 and f[0] != b):
+                    self._signal_steps[j] += 1
+                    values = q_j.tolist()
+                    if values[action] == max(values):
+                        self._obeyed_steps[j] += 1
+        return action, qs
+
+    def _copy(self, features: Features) -> list[np.ndarray]:
+        # Copy (and make intp, numpy's native index type): the caller may reuse buffers,
+        # and s is read again at the next update.
+        if len(features) != len(self._names):
+            raise QdError(
+                f"got features for {len(features)} modules, the agent has {len(self._names)}"
+            )
+        return [np.array(f, dtype=np.intp) for f in features]
+
+    def _checked(self, features: Features) -> list[np.ndarray]:
+        feats = self._copy(features)
+        for f, n, name in zip(feats, self._sizes, self._names, strict=True):
+            if f.ndim != 1:
+                raise QdError(f"module '{name}': active indices must be 1-D, got {f.shape}")
+            if f.size and (f.min() < 0 or f.max() >= n):
+                raise QdError(f"module '{name}': active index out of 0..{n - 1}: {f.tolist()}")
+            if np.unique(f).size != f.size:
+                raise QdError(f"module '{name}': repeated active index in {f.tolist()}")
+        return feats
+
+    def _rewards(self, rewards: np.ndarray) -> list[float]:
+        r = np.asarray(rewards, dtype=np.float64).tolist()
+        if not isinstance(r, list) or len(r) != len(self._names):
+            raise QdError(f"expected {len(self._names)} module rewards, got {rewards!r}")
+        return r

@@ -1,0 +1,31 @@
+"""Annealing schedules for the learning rate α and the exploration rate ε (thesis 6.3).
+
+A `Schedule(start, end, steps)` is linear from `start` at learning step 0 to `end` at
+learning step `steps`, then held at `end`. Pure functions, no state: the runner asks for
+the value at its global learning-step counter, so a resumed run gets the same values.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from qdcli.config import Schedule
+
+
+def value(schedule: Schedule, step: int | np.ndarray) -> float | np.ndarray:
+    """The scheduled value at learning step(s) `step` (0-based count of steps taken).
+
+    step: a non-negative int, or an integer array of any shape (e.g. for plotting).
+    Returns a float for an int step, else a float64 array of `step`'s shape.
+    Negative steps are treated as step 0; `schedule.steps == 0` means `end` at once.
+    """
+    if schedule.steps <= 0:
+        if np.ndim(step) == 0:
+            return float(schedule.end)
+        return np.full(np.shape(step), float(schedule.end))
+    # Fraction of the annealing window done, clipped to [0, 1]: held at `end` after it.
+    frac = np.clip(np.asarray(step, dtype=np.float64) / schedule.steps, 0.0, 1.0)
+    out = schedule.start + (schedule.end - schedule.start) * frac
+    if np.ndim(out) == 0:
+        return float(out)
+    return out
