@@ -1,0 +1,339 @@
+"""The five modules (thesis 5.2, 5.3, Table 1): what each sees and what rewards it.
+
+`step_events` turns two consecutive observations into what happened in the step
+(pickups, kills, shots), from game-variable deltas only; it runs once per step and its
+result is shared by every module. A `Module` maps an observation to its active
+feature indices (qdcli.features) and a step to its reward.
+
+Per-step work is a few numpy operations on ~10 objects plus plain-Python arithmetic on
+scalars; everything that depends only on the config is precomputed in `Module.__init__`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from qdcli.config import DistanceGrid, ModuleConfig, ObjectGrid
+from qdcli.errors import QdError
+from qdcli.features import (
+    DistanceGridBinner,
+    FeatureLayout,
+    ObjectGridBinner,
+    feature_layout,
+)
+from qdcli.observation import KIND_BY_CONFIG_NAME, Kind, Observation
+
+# Stock Doom amounts (ENGINE.md). Shells cap at 50 for a player without a backpack.
+SHELL_CAP = 50
+SHELL_AMOUNT = 4
+SHELLBOX_AMOUNT = 20
+MEDIKIT_AMOUNT = 25
+
+# Which StepEvents counter rewards a module that sees a kind.
+_PICKUP_COUNTER_BY_KIND = {
+    Kind.MEDIKIT: "pickups_health",
+    Kind.SHELL: "pickups_ammo",
+    Kind.SHELLBOX: "pickups_ammo",
+    Kind.GREEN_ARMOR: "pickups_armor",
+    Kind.BLUE_ARMOR: "pickups_armor",
+}
+_RULE_VARIABLES = ("health", "armor", "shells")
+_RULE_OPS = (">=", "<=")
+
+
+@dataclass(frozen=True, slots=True)
+class StepEvents:
+    """What happened during one learning step (counts, >= 0)."""
+
+    pickups_health: int = 0  # medikits taken
+    pickups_ammo: int = 0  # shells + shell boxes taken
+    pickups_armor: int = 0  # green + blue armors taken
+    kills: int = 0  # monsters killed
+    shots: int = 0  # shotgun shots fired (= shells spent by shooting)
+
+
+_NO_EVENTS = StepEvents()
+
+
+def step_events(prev: Observation, obs: Observation, action: int, attack_action: int) -> StepEvents:
+    """Pickups, kills and shots between `prev` and `obs`, from game-variable deltas.
+
+    action: the action index taken in the step; attack_action: the index of ATTACK
+    (a shot is only possible while it is pressed, which tells a shot from a drain).
+
+    Assumptions (our maps; ENGINE.md): health, armor and shells only rise by pickups;
+    a map may drain them slowly (at most a few units per step); a step is shorter than
+    the shotgun's refire time (37 tics), so at most one shot per step.
+
+    - health: a rise of g is ceil(g / 25) medikits (a medikit less a drain, or capped
+      at 100, still counts as one).
+    - armor: any rise is one armor (Green sets 100, Blue 200: two in one step look like one).
+    - shells: with ATTACK pressed, a fall, or a rise that is not a whole number of
+      4-shell units (+3 = shot + Shell, +19 = shot + ShellBox), is one shot. The rise
+      plus the shot is then decoded into the fewest Shell (4) / ShellBox (20) pickups;
+      a rise that ends at the cap counts as one pickup. Ambiguous, counted as no shot:
+      a shot and a pickup that ends at the cap (47 -> 46 -> 50 reads like 47 -> 50),
+      and a pickup to the cap then a shot whose net rise is a multiple of 4
+      (33 -> 50 -> 49 reads as four Shells). A drain unit falling on a step with
+      ATTACK pressed but no shot reads as a shot. All need a rare coincidence.
+    - kills: the rise of the kill count.
+
+    On the step the player dies only kills are counted: the terminal observation of a
+    death may carry the engine's reset or partial game variables, and a fall in health
+    or shells there is not a shot or a pickup.
+    """
+    kills = obs.kills - prev.kills
+    kills = kills if kills > 0 else 0
+    if obs.health <= 0 or obs.end_reason == "death":
+        return StepEvents(kills=kills) if kills else _NO_EVENTS
+
+    health_gain = obs.health - prev.health
+    pickups_health = math.ceil(health_gain / MEDIKIT_AMOUNT) if health_gain > 0 else 0
+    pickups_armor = 1 if obs.armor > prev.armor else 0
+
+    shell_delta = obs.shells - prev.shells
+    shots = 0
+    if action == attack_action and (
+        shell_delta < 0 or (shell_delta > 0 and obs.shells < SHELL_CAP and shell_delta % 4)
+    ):
+        shots = 1
+    shell_gain = shell_delta + shots
+    pickups_ammo = 0
+    if shell_gain > 0:
+        if obs.shells >= SHELL_CAP:
+            pickups_ammo = 1  # capped: the nominal amount is lost
+        else:
+            # Round up to whole 4-shell units: absorbs a drain of up to 3 in the step.
+            units = -(-shell_gain // SHELL_AMOUNT)
+            boxes, shells = divmod(units, SHELLBOX_AMOUNT // SHELL_AMOUNT)
+            pickups_ammo = boxes + shells
+
+    if not (pickups_health or pickups_ammo or pickups_armor or kills or shots):
+        return _NO_EVENTS
+    return StepEvents(
+        pickups_health=pickups_health,
+        pickups_ammo=pickups_ammo,
+        pickups_armor=pickups_armor,
+        kills=kills,
+        shots=shots,
+    )
+
+
+def _kinds(names: tuple[str, ...], where: str) -> tuple[Kind, ...]:
+    unknown = [n for n in names if n not in KIND_BY_CONFIG_NAME]
+    if unknown:
+        known = ", ".join(KIND_BY_CONFIG_NAME)
+        raise QdError(f"{where}: unknown kind {unknown[0]!r} (known: {known})")
+    return tuple(KIND_BY_CONFIG_NAME[n] for n in names)
+
+
+class Module:
+    """One module: its features (what it sees) and its reward (Table 1).
+
+    Built from its config, the game's horizontal field of view (degrees) and whether
+    the constant bias feature is on. Object modules (ObjectGrid) see the visible
+    objects of their kinds, minus those their ignore rules hide given the player's
+    health / armor / shells; the exploration module (DistanceGrid) sees the depth rays.
+
+    State: the displacement-circle centre (set by `reset`, moved by `reward`) and
+    `exploration_progress`: the circle and bump terms of the last `reward` call, i.e.
+    the exploration reward without the living penalty (0.0 for object modules). The
+    runner adds it up as the navigation map's score.
+    """
+
+    def __init__(self, cfg: ModuleConfig, fov: float, bias: bool) -> None:
+        self.name = cfg.name
+        self.config = cfg
+        self.fov = float(fov)
+        self.layout: FeatureLayout = feature_layout(cfg.grid, bias=bias)
+        self.n_features = self.layout.size
+        where = f"modules.{cfg.name}"
+
+        grid = cfg.grid
+        self._is_object = isinstance(grid, ObjectGrid)
+        self.kinds: tuple[Kind, ...] = ()
+        if self._is_object:
+            self.kinds = _kinds(grid.kinds, f"{where}.grid.kinds")
+            self._objects = ObjectGridBinner(
+                max_r=grid.max_r,
+                n_dist=grid.n_dist,
+                n_angle=grid.n_angle,
+                fov=fov,
+                bias_index=self.layout.bias_index,
+            )
+        elif isinstance(grid, DistanceGrid):
+            if cfg.ignore:
+                raise QdError(f"{where}.ignore: a distance-grid module sees no objects")
+            self._rays = DistanceGridBinner(
+                rays=grid.rays,
+                bins=grid.bins,
+                max_dist=grid.max_dist,
+                bias_index=self.layout.bias_index,
+            )
+        self._rules, self._offset_tables = self._ignore_tables(cfg, where)
+        # Bias-only / empty result shared by every step with nothing in view (read-only).
+        self._nothing = np.array(
+            [] if self.layout.bias_index is None else [self.layout.bias_index], np.int64
+        )
+        self._nothing.flags.writeable = False
+
+        reward = cfg.reward
+        counters = {_PICKUP_COUNTER_BY_KIND[k] for k in self.kinds if k in _PICKUP_COUNTER_BY_KIND}
+        self._pickup_counters = tuple(sorted(counters))
+        self._pickup = float(reward.pickup)
+        self._kill = float(reward.kill)
+        self._shot = float(reward.shot)
+        self._living = float(reward.living)
+        self._circle_radius = float(reward.circle_radius)
+        self._circle_scale = float(reward.circle_scale)
+        if self._circle_radius > 0 and self._circle_scale <= 0:
+            raise QdError(f"{where}.reward.circle_scale must be > 0, got {reward.circle_scale}")
+        self._bump_threshold = float(reward.bump_threshold)
+        self._bump_penalty = float(reward.bump_penalty)
+        self._centre: tuple[float, float] | None = None
+        self.exploration_progress = 0.0
+
+    def _ignore_tables(
+        self, cfg: ModuleConfig, where: str
+    ) -> tuple[tuple[tuple[str, bool, float], ...], tuple[np.ndarray, ...]]:
+        """Rules as (variable, is_ge, threshold), and per combination of active rules
+        (bit i set = rule i holds) a Kind code -> binner offset table: 0 for a kind the
+        module sees, the binner's drop offset for one it does not (never seen, or hidden
+        by an active rule). A step then evaluates the rules on scalars and indexes once.
+        """
+        rules = []
+        hidden_by_rule = []
+        for i, rule in enumerate(cfg.ignore):
+            at = f"{where}.ignore[{i}]"
+            if rule.variable not in _RULE_VARIABLES:
+                raise QdError(
+                    f"{at}.variable must be one of {_RULE_VARIABLES}, got {rule.variable!r}"
+                )
+            if rule.op not in _RULE_OPS:
+                raise QdError(f"{at}.op must be one of {_RULE_OPS}, got {rule.op!r}")
+            kinds = _kinds(rule.kinds, f"{at}.kinds") or self.kinds
+            stray = [k.name.lower() for k in kinds if k not in self.kinds]
+            if stray:
+                raise QdError(f"{at}.kinds: {stray[0]!r} is not seen by this module")
+            rules.append((rule.variable, rule.op == ">=", float(rule.threshold)))
+            hidden_by_rule.append(kinds)
+        if len(rules) > 8:  # 2**rules tables
+            raise QdError(f"{where}.ignore: at most 8 rules, got {len(rules)}")
+        if not self._is_object:
+            return (), ()
+        tables = []
+        for active in range(1 << len(rules)):
+            seen = np.zeros(len(Kind), np.bool_)
+            seen[list(self.kinds)] = True
+            for i, hidden in enumerate(hidden_by_rule):
+                if active >> i & 1:
+                    seen[list(hidden)] = False
+            tables.append(np.where(seen, 0, self._objects.drop_offset).astype(np.int64))
+        return tuple(rules), tuple(tables)
+
+    def _offset_table(self, obs: Observation) -> np.ndarray:
+        """Kind code -> binner offset (see _ignore_tables) for the player's state now."""
+        active = 0
+        for bit, (variable, is_ge, threshold) in enumerate(self._rules):
+            value = getattr(obs, variable)
+            if (value >= threshold) if is_ge else (value <= threshold):
+                active |= 1 << bit
+        return self._offset_tables[active]
+
+    def seen_kinds(self, obs: Observation) -> tuple[Kind, ...]:
+        """The kinds this module would see given the player's health / armor / shells."""
+        if not self._is_object:
+            return ()
+        table = self._offset_table(obs)
+        return tuple(k for k in self.kinds if table[k] == 0)
+
+    def reset(self, obs: Observation) -> None:
+        """Episode start: the displacement circle is centred on the player."""
+        self._centre = (float(obs.x), float(obs.y))
+        self.exploration_progress = 0.0
+
+    def features(self, obs: Observation) -> np.ndarray:
+        """Active feature indices (m,) int64, sorted, bias index last if on.
+
+        The result may be a shared read-only array: do not write into it.
+        """
+        if self._is_object:
+            objects = obs.objects
+            if objects.kind.shape[0] == 0:
+                return self._nothing
+            return self._objects.active(
+                objects.distance, objects.bearing, self._offset_table(obs).take(objects.kind)
+            )
+        rays = obs.rays
+        if rays.shape[0] == 0:  # terminal observations may carry no rays
+            return self._nothing
+        if rays.shape[0] != self._rays.rays:
+            raise QdError(
+                f"module {self.name}: observation has {rays.shape[0]} rays, "
+                f"config asks for {self._rays.rays}"
+            )
+        return self._rays.active(rays)
+
+    def reward(self, prev: Observation, obs: Observation, events: StepEvents) -> float:
+        """This module's reward for the step prev -> obs (Table 1).
+
+        pickup x (pickups of its kinds) + kill x kills - shot x shots - living, plus for a
+        module with a displacement circle (circle_radius > 0) the change in distance to
+        the centre / circle_scale, after which the centre moves to the player if the
+        player is farther than circle_radius; minus bump_penalty if any ray of `obs` is
+        closer than bump_threshold (never on a terminal observation). Also sets
+        `exploration_progress` = the reward without the living penalty, and without the
+        pickup, kill and shot terms (the navigation map's per-step score).
+        """
+        total = 0.0
+        if self._pickup_counters:
+            pickups = 0
+            for counter in self._pickup_counters:
+                pickups += getattr(events, counter)
+            total += self._pickup * pickups
+        if self._kill:
+            total += self._kill * events.kills
+        if self._shot:
+            total -= self._shot * events.shots
+
+        progress = 0.0
+        if self._circle_radius > 0:
+            if self._centre is None:  # no reset(): start the circle where the step starts
+                self._centre = (float(prev.x), float(prev.y))
+            cx, cy = self._centre
+            d_old = math.hypot(prev.x - cx, prev.y - cy)
+            d_new = math.hypot(obs.x - cx, obs.y - cy)
+            progress = (d_new - d_old) / self._circle_scale
+            if d_new > self._circle_radius:
+                self._centre = (float(obs.x), float(obs.y))
+        rays = obs.rays
+        if (
+            self._bump_penalty
+            and not obs.done
+            and rays.shape[0]
+            and rays.min() < self._bump_threshold
+        ):
+            progress -= self._bump_penalty
+        self.exploration_progress = progress
+        return total + progress - self._living
+
+    @property
+    def circle_centre(self) -> tuple[float, float] | None:
+        """The displacement-circle centre (map units), None before the first step."""
+        return self._centre
+
+
+def build_modules(
+    cfg_modules: dict[str, ModuleConfig], names: tuple[str, ...] | list[str], fov: float, bias: bool
+) -> list[Module]:
+    """The modules called `names`, in that order (the agent's module order)."""
+    missing = [n for n in names if n not in cfg_modules]
+    if missing:
+        known = ", ".join(cfg_modules) or "none"
+        raise QdError(f"unknown module {missing[0]!r} (configured: {known})")
+    if len(set(names)) != len(names):
+        raise QdError(f"module listed twice in {list(names)}")
+    return [Module(cfg_modules[n], fov, bias) for n in names]
