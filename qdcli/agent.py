@@ -113,6 +113,7 @@ class QDecompositionAgent:
         gamma: float,
         init_weight: float = 1.0,
         bias_index: Sequence[int | None] | None = None,
+        normalize_alpha: bool = False,
         rng: np.random.Generator,
     ) -> None:
         names = tuple(str(n) for n in module_names)
@@ -144,6 +145,7 @@ class QDecompositionAgent:
             for b, n, name in zip(bias_index, sizes, names, strict=True)
         )
         self._rng = rng
+        self._normalize = bool(normalize_alpha)
         self._w = [np.full((self._n_actions, n), self._init_weight) for n in sizes]
         # In-episode state: s (features, copied) and a, set by begin_episode/step.
         self._features: list[np.ndarray] | None = None
@@ -171,6 +173,7 @@ class QDecompositionAgent:
             gamma=config.gamma,
             init_weight=config.init_weight,
             bias_index=bias_index,
+            normalize_alpha=config.normalize_alpha,
             rng=rng,
         )
 
@@ -270,7 +273,8 @@ class QDecompositionAgent:
             for w, f, q_next, r_j in zip(self._w, self._features, next_q, r, strict=True):
                 row = w[a]  # a view: the update writes through to w
                 active = row[f]  # w_j[a, idx_s], gathered once
-                row[f] = active + alpha * (r_j + g * q_next[next_action] - active.sum())
+                step = self._step_size(alpha, f)
+                row[f] = active + step * (r_j + g * q_next[next_action] - active.sum())
         self._features = feats
         self._action = next_action
         return next_action
@@ -288,9 +292,15 @@ class QDecompositionAgent:
             for w, f, r_j in zip(self._w, self._features, r, strict=True):
                 row = w[a]
                 active = row[f]
-                row[f] = active + alpha * (r_j - active.sum())
+                row[f] = active + self._step_size(alpha, f) * (r_j - active.sum())
         self._features = None
         self._action = None
+
+    def _step_size(self, alpha: float, active: np.ndarray) -> float:
+        """α, or α/‖x‖² (= α / number of active binary features) when normalizing, so
+        that one update moves Q_j(s, a) a fraction α of the way to its target."""
+        n = active.shape[0]
+        return alpha / n if self._normalize and n > 1 else alpha
 
     def act(
         self, features: Features, epsilon: float, *, rng: np.random.Generator | None = None

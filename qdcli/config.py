@@ -167,6 +167,10 @@ class EvalConfig:
 class AgentConfig:
     gamma: float
     init_weight: float  # every weight starts here (thesis: 1.0)
+    # Divide α by the number of active features of the module in s (α/‖x‖²). With raw
+    # α=0.5 and several active binary features one update overshoots its target and
+    # the weights diverge (measured: |w| ~ 1e110 after 30k health steps).
+    normalize_alpha: bool = True
 
 
 @dataclass(frozen=True)
@@ -338,8 +342,12 @@ def _game(t: _Table) -> GameConfig:
 
 
 def _agent(t: _Table) -> AgentConfig:
-    t.only("gamma", "init_weight")
-    return AgentConfig(gamma=t.number("gamma", lo=0, hi=1), init_weight=t.number("init_weight"))
+    t.only("gamma", "init_weight", "normalize_alpha")
+    return AgentConfig(
+        gamma=t.number("gamma", lo=0, hi=1),
+        init_weight=t.number("init_weight"),
+        normalize_alpha=t.boolean("normalize_alpha"),
+    )
 
 
 def _grid(t: _Table) -> ObjectGrid | DistanceGrid:
@@ -461,7 +469,7 @@ def _evaluation(t: _Table, map_names: tuple[str, ...]) -> EvalConfig:
     t.only("map", "every", "episodes", "epsilon", "pretrained_only_episodes")
     return EvalConfig(
         map=t.string("map", choices=map_names, what="map"),
-        every=t.integer("every", lo=1),
+        every=t.integer("every", lo=0),  # 0: only before and after training
         episodes=t.integer("episodes", lo=0),
         epsilon=t.number("epsilon", lo=0, hi=1),
         pretrained_only_episodes=t.integer("pretrained_only_episodes", lo=0),
@@ -625,7 +633,11 @@ def config_to_dict(cfg: Config) -> dict[str, Any]:
             "episode_start_time": g.episode_start_time,
             "fov": g.fov,
         },
-        "agent": {"gamma": cfg.agent.gamma, "init_weight": cfg.agent.init_weight},
+        "agent": {
+            "gamma": cfg.agent.gamma,
+            "init_weight": cfg.agent.init_weight,
+            "normalize_alpha": cfg.agent.normalize_alpha,
+        },
         "modules": {
             name: {
                 "grid": _grid_dict(m.grid),

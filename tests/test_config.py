@@ -304,7 +304,7 @@ BAD_VALUES = [
     ("methods.pretrain.alpha.steps", -1, "methods.pretrain.alpha.steps", "must be >= 0"),
     ("methods.walk", {}, "methods.walk", "unknown key"),
     ("evaluation.map", "moon", "evaluation.map", "unknown map 'moon'"),
-    ("evaluation.every", 0, "evaluation.every", "must be >= 1"),
+    ("evaluation.every", -1, "evaluation.every", "must be >= 0"),
     ("evaluation.episodes", -1, "evaluation.episodes", "must be >= 0"),
     ("evaluation.epsilon", 2.0, "evaluation.epsilon", "must be <= 1, got 2"),
     ("evaluation", 5, "evaluation", "must be a table, got 5"),
@@ -438,7 +438,7 @@ def test_override_accepts_lists(thesis):
     [
         ({"methods.train.steps": -5}, "overrides: methods.train.steps: must be >= 0, got -5"),
         ({"methods.train.steps": "many"}, "overrides: methods.train.steps: must be an integer"),
-        ({"evaluation.every": 0}, "overrides: evaluation.every: must be >= 1, got 0"),
+        ({"evaluation.every": -1}, "overrides: evaluation.every: must be >= 0, got -1"),
         (
             {"methods.trian.steps": 5},
             "overrides: methods.trian: unknown key (did you mean 'train'?)",

@@ -1,0 +1,137 @@
+"""`qd bench`: what the learning loop costs on top of the engine, measured side by side.
+
+(a) a bare engine loop: random actions, frameskip, the same buffers and pinning;
+(b) the game session plus all five modules' features and rewards;
+(c) the full training loop (agent choosing and learning, episode logging).
+Each runs `steps` learning steps on the same map in the same process, pinned to one
+core, so the ratios compare like with like.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from qdcli import engine
+from qdcli.config import MODULE_NAMES, Config, DistanceGrid
+from qdcli.game import GameSession, RaySpec, resolve_wad
+from qdcli.modules import build_modules, step_events
+
+
+def _rays(cfg: Config) -> RaySpec | None:
+    grid = cfg.modules["exploration"].grid
+    return RaySpec.from_grid(grid) if isinstance(grid, DistanceGrid) else None
+
+
+def bench_engine(cfg: Config, map_name: str, steps: int, core: int) -> float:
+    """Steps/s of a bare ViZDoom loop with the session's buffers (depth + labels)."""
+    m = cfg.maps[map_name]
+    game = engine.create_game(
+        resolve_wad(m),
+        m.lump,
+        buttons=cfg.game.actions,
+        resolution=cfg.game.resolution,
+        depth=True,
+        labels=True,
+        episode_start_time=cfg.game.episode_start_time,
+        timeout_tics=m.timeout,
+        core=core,
+    )
+    rng = np.random.default_rng(0)
+    n = len(cfg.game.actions)
+    onehot = [[i == a for i in range(n)] for a in range(n)]
+    game.set_seed(1)
+    game.new_episode()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        if game.is_episode_finished():
+            game.new_episode()
+        game.make_action(onehot[int(rng.integers(n))], cfg.game.frameskip)
+        game.get_state()
+    dt = time.perf_counter() - t0
+    game.close()
+    return steps / dt
+
+
+def bench_session(cfg: Config, map_name: str, steps: int, core: int) -> tuple[float, float]:
+    """(steps/s, median µs per step of features + rewards of all five modules)."""
+    modules = build_modules(cfg.modules, MODULE_NAMES, cfg.game.fov, False)
+    attack = cfg.game.actions.index("ATTACK")
+    rng = np.random.default_rng(0)
+    n = len(cfg.game.actions)
+    costs = []
+    with GameSession(cfg.maps[map_name], cfg.game, rays=_rays(cfg), core=core) as s:
+        obs = s.new_episode(1)
+        for m in modules:
+            m.reset(obs)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            a = int(rng.integers(n))
+            obs2 = s.step(a)
+            c0 = time.perf_counter_ns()
+            ev = step_events(obs, obs2, a, attack)
+            for m in modules:
+                m.reward(obs, obs2, ev)
+                m.features(obs2)
+            costs.append(time.perf_counter_ns() - c0)
+            obs = obs2
+            if obs.done:
+                obs = s.new_episode(int(rng.integers(1 << 30)))
+                for m in modules:
+                    m.reset(obs)
+        dt = time.perf_counter() - t0
+    return steps / dt, statistics.median(costs) / 1000
+
+
+def bench_training(cfg: Config, map_name: str, steps: int, core: int) -> float:
+    """Steps/s of the real training loop (one seed of `qd train`, no evaluation)."""
+    from qdcli.runner import SeedTask, run_seed
+    from qdcli.runs import method_phases
+
+    cfg = replace(cfg, checkpoint_every=10**9)
+    phase = replace(method_phases(cfg, "train")[0], maps=(map_name,), steps=steps)
+    with tempfile.TemporaryDirectory() as tmp:
+        task = SeedTask(
+            run_dir=Path(tmp),
+            run="bench",
+            method="train",
+            seed=0,
+            config=cfg,
+            phases=(phase,),
+            eval_every=0,
+            eval_episodes=0,
+            eval_epsilon=0.0,
+            core=core,
+        )
+        t0 = time.perf_counter()
+        run_seed(task)
+        return steps / (time.perf_counter() - t0)
+
+
+def run_bench(
+    cfg: Config, map_name: str = "deathmatch_practice", steps: int = 3000, core: int | None = None
+) -> dict:
+    core = sorted(os.sched_getaffinity(0))[0] if core is None else core
+    before = os.sched_getaffinity(0)
+    try:
+        eng = bench_engine(cfg, map_name, steps, core)
+        loop, us = bench_session(cfg, map_name, steps, core)
+        train = bench_training(cfg, map_name, steps, core)
+    finally:
+        os.sched_setaffinity(0, before)
+    return {
+        "map": map_name,
+        "steps": steps,
+        "engine_steps_per_s": round(eng, 1),
+        "loop_steps_per_s": round(loop, 1),
+        "ratio": round(loop / eng, 3),
+        "features_rewards_us": round(us, 2),
+        "train_steps_per_s": round(train, 1),
+        "train_ratio": round(train / eng, 3),
+    }

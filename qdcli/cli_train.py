@@ -1,0 +1,333 @@
+"""`qd pretrain | train | rotate | finetune | evaluate`: parse options, plan, run, print."""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from qdcli.config import MAP_NAMES, MODULE_NAMES, Config, load_config, override
+from qdcli.display import RunDisplay
+from qdcli.errors import QdError
+from qdcli.parallel import run_tasks
+from qdcli.logs import read_run
+from qdcli.runner import EvalTask, check_eval_task
+from qdcli.runs import (
+    RunPlan,
+    custom_map,
+    default_run_name,
+    finished_seeds,
+    plan_training,
+    prepare_run_dir,
+    read_run_toml,
+    seeds_from,
+)
+
+ConfigOpt = Annotated[Path, typer.Option("--config", help="Experiment config (TOML).")]
+SeedsOpt = Annotated[
+    int | None, typer.Option("--seeds", help="Run seeds 0..N-1 (default: the config's seeds).")
+]
+SeedListOpt = Annotated[str | None, typer.Option("--seed-list", help="Exact seeds, e.g. 3,7.")]
+StepsOpt = Annotated[
+    int | None,
+    typer.Option("--steps", help="Learning steps per seed (per module when pretraining)."),
+]
+EvalEveryOpt = Annotated[
+    int | None, typer.Option("--eval-every", help="Steps between evaluations.")
+]
+EvalEpisodesOpt = Annotated[
+    int | None, typer.Option("--eval-episodes", help="Episodes per evaluation.")
+]
+WorkersOpt = Annotated[
+    int | None, typer.Option("--workers", help="Parallel seeds (default: the number of cores).")
+]
+NameOpt = Annotated[str | None, typer.Option("--name", help="Run name (default: method and time).")]
+ResultsOpt = Annotated[Path, typer.Option("--results", help="Folder holding run folders.")]
+CkptOpt = Annotated[
+    int | None,
+    typer.Option("--checkpoint-every", help="Steps between checkpoints (default: the config's)."),
+]
+ResumeOpt = Annotated[
+    bool,
+    typer.Option(
+        "--resume", help="Continue an interrupted run: unfinished seeds from their checkpoints."
+    ),
+]
+
+DEFAULT_CONFIG = Path("experiments/thesis.toml")
+
+
+@dataclass(frozen=True)
+class _Common:
+    """The options every training command shares (built from the command's locals())."""
+
+    config: Path
+    seeds: int | None
+    seed_list: str | None
+    steps: int | None
+    eval_every: int | None
+    eval_episodes: int | None
+    workers: int | None
+    name: str | None
+    results: Path
+    resume: bool
+    checkpoint_every: int | None
+
+
+def _config(path: Path, method: str | None, opts: _Common | None = None) -> Config:
+    cfg = load_config(path)
+    if opts is None:
+        return cfg
+    changes: dict[str, object] = {}
+    if opts.steps is not None and method is not None:
+        changes[f"methods.{method}.steps"] = opts.steps
+    if opts.eval_every is not None:
+        changes["evaluation.every"] = opts.eval_every
+    if opts.eval_episodes is not None:
+        changes["evaluation.episodes"] = opts.eval_episodes
+    if opts.checkpoint_every is not None:
+        changes["checkpoint_every"] = opts.checkpoint_every
+    return override(cfg, changes) if changes else cfg
+
+
+def _workers(n: int | None) -> int:
+    if n is not None and n < 1:
+        raise QdError(f"--workers: must be >= 1, got {n}")
+    return n or len(os.sched_getaffinity(0))
+
+
+def _execute(plan: RunPlan, cfg: Config, workers: int | None, resume: bool) -> None:
+    n_workers = _workers(workers)  # checked before anything is written
+    prepare_run_dir(plan, cfg, resume=resume, argv=["qd", *sys.argv[1:]])
+    total = sum(sum(p.steps for p in t.phases) for t in plan.tasks)
+    seeds = [t.seed for t in plan.tasks]
+    with RunDisplay(plan.run_dir.name, seeds, total) as display:
+        run_tasks(plan.tasks, n_workers, display)
+    typer.echo(f"run {plan.run_dir} complete: {len(seeds)} seeds")
+
+
+def _train(
+    method: str,
+    opts: _Common,
+    *,
+    modules: tuple[str, ...] = MODULE_NAMES,
+    from_run: Path | None = None,
+    name_suffix: str = "",
+) -> None:
+    cfg = _config(opts.config, method, opts)
+    if opts.resume and not opts.name:
+        raise QdError("--resume needs --name of the run to continue")
+    run_dir = opts.results / (opts.name or default_run_name(method, name_suffix))
+    seeds = seeds_from(opts.seeds, opts.seed_list, cfg.seeds)
+    plan = plan_training(cfg, method, run_dir, seeds, modules=modules, from_run=from_run)
+    _execute(plan, cfg, opts.workers, opts.resume)
+
+
+def pretrain(
+    module: Annotated[
+        str, typer.Option("--module", help="ammo, health, armor, shooting, exploration, or all.")
+    ] = "all",
+    config: ConfigOpt = DEFAULT_CONFIG,
+    seeds: SeedsOpt = None,
+    seed_list: SeedListOpt = None,
+    steps: StepsOpt = None,
+    eval_every: EvalEveryOpt = None,
+    eval_episodes: EvalEpisodesOpt = None,
+    workers: WorkersOpt = None,
+    name: NameOpt = None,
+    results: ResultsOpt = Path("results"),
+    resume: ResumeOpt = False,
+    checkpoint_every: CkptOpt = None,
+) -> None:
+    """Pretrain single-module agents, each on its own map (bias feature on)."""
+    if module != "all" and module not in MODULE_NAMES:
+        raise QdError(
+            f"--module: unknown module {module!r} (known: {', '.join(MODULE_NAMES)}, all)"
+        )
+    opts = {k: v for k, v in locals().items() if k != "module"}
+    modules = MODULE_NAMES if module == "all" else (module,)
+    _train("pretrain", _Common(**opts), modules=modules, name_suffix=module)
+
+
+def train(
+    config: ConfigOpt = DEFAULT_CONFIG,
+    seeds: SeedsOpt = None,
+    seed_list: SeedListOpt = None,
+    steps: StepsOpt = None,
+    eval_every: EvalEveryOpt = None,
+    eval_episodes: EvalEpisodesOpt = None,
+    workers: WorkersOpt = None,
+    name: NameOpt = None,
+    results: ResultsOpt = Path("results"),
+    resume: ResumeOpt = False,
+    checkpoint_every: CkptOpt = None,
+) -> None:
+    """Train the five-module agent from scratch on deathmatch_practice."""
+    _train("train", _Common(**locals()))
+
+
+def rotate(
+    config: ConfigOpt = DEFAULT_CONFIG,
+    seeds: SeedsOpt = None,
+    seed_list: SeedListOpt = None,
+    steps: StepsOpt = None,
+    eval_every: EvalEveryOpt = None,
+    eval_episodes: EvalEpisodesOpt = None,
+    workers: WorkersOpt = None,
+    name: NameOpt = None,
+    results: ResultsOpt = Path("results"),
+    resume: ResumeOpt = False,
+    checkpoint_every: CkptOpt = None,
+) -> None:
+    """Train the five-module agent with task rotation (10 episodes per map, cycling)."""
+    _train("rotate", _Common(**locals()))
+
+
+def finetune(
+    from_run: Annotated[
+        Path, typer.Option("--from", help="A pretrain run folder; seed k starts from its seed k.")
+    ],
+    rotation: Annotated[
+        bool, typer.Option("--rotate", help="Finetune with task rotation.")
+    ] = False,
+    config: ConfigOpt = DEFAULT_CONFIG,
+    seeds: SeedsOpt = None,
+    seed_list: SeedListOpt = None,
+    steps: StepsOpt = None,
+    eval_every: EvalEveryOpt = None,
+    eval_episodes: EvalEpisodesOpt = None,
+    workers: WorkersOpt = None,
+    name: NameOpt = None,
+    results: ResultsOpt = Path("results"),
+    resume: ResumeOpt = False,
+    checkpoint_every: CkptOpt = None,
+) -> None:
+    """Finetune pretrained modules together on the full task (or with rotation)."""
+    _check_pretrain_run(from_run)
+    opts = {k: v for k, v in locals().items() if k not in ("from_run", "rotation")}
+    method = "finetune_rotate" if rotation else "finetune"
+    _train(method, _Common(**opts), from_run=from_run)
+
+
+def _check_pretrain_run(run_dir: Path) -> dict:
+    meta = read_run_toml(run_dir).get("run", {})
+    if meta.get("method") != "pretrain":
+        raise QdError(f"--from {run_dir}: not a pretrain run (method {meta.get('method')!r})")
+    return meta
+
+
+def evaluate(
+    weights: Annotated[
+        Path,
+        typer.Option(
+            "--weights", help="A run folder (each seed's weights) or one weights.npz file."
+        ),
+    ],
+    map_name: Annotated[
+        str, typer.Option("--map", help="Map name or a WAD file path.")
+    ] = "validation",
+    lump: Annotated[str, typer.Option("--lump", help="Map lump inside a WAD file.")] = "MAP01",
+    episodes: Annotated[
+        int | None,
+        typer.Option(
+            "--episodes", help="Episodes per seed (default: the config's pretrained-only count)."
+        ),
+    ] = None,
+    epsilon: Annotated[
+        float | None,
+        typer.Option("--epsilon", help="Exploration during evaluation (default: the config's)."),
+    ] = None,
+    config: ConfigOpt = DEFAULT_CONFIG,
+    seeds: SeedsOpt = None,
+    seed_list: SeedListOpt = None,
+    workers: WorkersOpt = None,
+    name: NameOpt = None,
+    results: ResultsOpt = Path("results"),
+    record: Annotated[
+        Path | None,
+        typer.Option("--record", help="Save each episode as an engine demo (.lmp) in this folder."),
+    ] = None,
+) -> None:
+    """Evaluate frozen weights (e.g. `--weights results/<pretrain run>` = pretrained only)."""
+    cfg = load_config(config)
+    if map_name in cfg.maps:
+        map_cfg = cfg.maps[map_name]
+    elif map_name.endswith((".wad", ".WAD")) or Path(map_name).exists():
+        map_cfg = custom_map(Path(map_name), lump, cfg.maps[cfg.evaluation.map])
+    else:
+        raise QdError(
+            f"--map: unknown map {map_name!r} (known: {', '.join(MAP_NAMES)}, or a .wad path)"
+        )
+    n = cfg.evaluation.pretrained_only_episodes if episodes is None else episodes
+    if n < 1:
+        raise QdError(f"--episodes: must be >= 1, got {n}")
+    eps = cfg.evaluation.epsilon if epsilon is None else epsilon
+    if not 0.0 <= eps <= 1.0:
+        raise QdError(f"--epsilon: must be in [0, 1], got {eps}")
+    if weights.is_dir():
+        available = finished_seeds(weights)
+        if not available:
+            raise QdError(f"--weights {weights}: no seed=<k>/weights.npz in it")
+        chosen = seeds_from(seeds, seed_list, len(available)) if (seeds or seed_list) else available
+        missing = [s for s in chosen if s not in available]
+        if missing:
+            raise QdError(
+                f"--weights {weights}: has no weights for seeds {missing} "
+                f"(it has {list(available)})"
+            )
+        files = {s: weights / f"seed={s}" / "weights.npz" for s in chosen}
+    elif weights.is_file():
+        files = {s: weights for s in seeds_from(seeds, seed_list, 1)}
+    else:
+        raise QdError(f"--weights {weights}: no such run folder or weights file")
+    run_dir = results / (name or default_run_name("evaluate", map_cfg.name))
+    tasks = tuple(
+        EvalTask(
+            run_dir=run_dir,
+            run=run_dir.name,
+            seed=s,
+            config=cfg,
+            weights=f,
+            map=map_cfg,
+            episodes=n,
+            epsilon=eps,
+            record_dir=record,
+        )
+        for s, f in files.items()
+    )
+    # Check every weights file and option before creating anything on disk.
+    for t in tasks:
+        check_eval_task(t)
+    n_workers = _workers(workers)
+    plan = RunPlan(
+        run_dir,
+        "evaluate",
+        (),
+        {
+            "weights": str(weights),
+            "map": map_cfg.name,
+            "episodes": n,
+            "epsilon": eps,
+            "seeds": list(files),
+        },
+    )
+    prepare_run_dir(plan, cfg, resume=False, argv=["qd", *sys.argv[1:]])
+    with RunDisplay(run_dir.name, list(files), n * len(files)) as display:
+        run_tasks(tasks, n_workers, display)
+
+    df = read_run(run_dir, "evals", columns=["seed", "score"])
+    per_seed = df.groupby("seed")["score"].mean()
+    typer.echo(
+        f"{run_dir}: {map_cfg.name}, {n} episodes x {len(files)} seeds: "
+        f"mean score {per_seed.mean():.1f} (per-seed means {per_seed.min():.1f}.."
+        f"{per_seed.max():.1f})"
+    )
+
+
+def register(app: typer.Typer) -> None:
+    for fn in (pretrain, train, rotate, finetune, evaluate):
+        app.command(fn.__name__)(fn)

@@ -1,0 +1,142 @@
+"""Progress of a run: a live rich table on a terminal, plain lines otherwise."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
+from qdcli.runner import Progress
+
+
+class _Row:
+    def __init__(self, p: Progress) -> None:
+        self.p = p
+        self.t0 = time.monotonic()
+        self.step0 = p.step
+        self.last_score: float | None = None
+        self.last_eval: float | None = None
+
+    def update(self, p: Progress) -> None:
+        self.p = p
+        if p.last_score is not None:
+            self.last_score = p.last_score
+        if p.last_eval is not None:
+            self.last_eval = p.last_eval
+
+    def rate(self) -> float:
+        dt = time.monotonic() - self.t0
+        return (self.p.step - self.step0) / dt if dt > 0 else 0.0
+
+
+class RunDisplay:
+    """Feed it Progress records; use as a context manager around the run."""
+
+    def __init__(
+        self,
+        title: str,
+        seeds: list[int],
+        totals: int,
+        *,
+        plain: bool | None = None,
+        interval_s: float = 10.0,
+    ) -> None:
+        self.title = title
+        self.rows: dict[int, _Row] = {}
+        self.seeds = seeds
+        self.totals = totals
+        self.console = Console(stderr=False)
+        self.plain = (not self.console.is_terminal) if plain is None else plain
+        self.interval_s = interval_s
+        self._last_print = 0.0
+        self._live: Live | None = None
+
+    def __enter__(self) -> RunDisplay:
+        if not self.plain:
+            self._live = Live(self._table(), console=self.console, refresh_per_second=4)
+            self._live.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._live is not None:
+            self._live.update(self._table())
+            self._live.__exit__(*exc)
+        else:
+            self._print_line(force=True)
+
+    def __call__(self, p: Progress) -> None:
+        row = self.rows.get(p.seed)
+        if row is None:
+            self.rows[p.seed] = _Row(p)
+        else:
+            row.update(p)
+        if self._live is not None:
+            self._live.update(self._table())
+        else:
+            self._print_line()
+
+    def _table(self) -> Table:
+        t = Table(title=self.title, expand=False)
+        for col in (
+            "seed",
+            "phase",
+            "steps",
+            "steps/s",
+            "ETA",
+            "episodes",
+            "last score",
+            "last eval",
+        ):
+            t.add_column(col, justify="right")
+        done = 0
+        rate = 0.0
+        for seed in self.seeds:
+            r = self.rows.get(seed)
+            if r is None:
+                t.add_row(str(seed), "waiting", "", "", "", "", "", "")
+                continue
+            p = r.p
+            done += p.step
+            rate += 0 if p.done else r.rate()
+            eta = (p.total - p.step) / r.rate() if r.rate() > 0 and not p.done else 0
+            t.add_row(
+                str(seed),
+                "done" if p.done else p.phase,
+                f"{p.step:,}/{p.total:,}",
+                f"{r.rate():,.0f}",
+                _fmt_eta(eta) if not p.done else "",
+                str(p.episodes),
+                _fmt(r.last_score),
+                _fmt(r.last_eval),
+            )
+        t.add_section()
+        t.add_row("all", "", f"{done:,}/{self.totals:,}", f"{rate:,.0f}", "", "", "", "")
+        return t
+
+    def _print_line(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last_print < self.interval_s:
+            return
+        self._last_print = now
+        done = sum(r.p.step for r in self.rows.values())
+        finished = sum(r.p.done for r in self.rows.values())
+        evals = [r.last_eval for r in self.rows.values() if r.last_eval is not None]
+        mean_eval = f" mean last eval {sum(evals) / len(evals):.1f}" if evals else ""
+        print(
+            f"[{self.title}] {done:,}/{self.totals:,} steps, {finished}/{len(self.seeds)} "
+            f"seeds done{mean_eval}",
+            file=sys.stdout,
+            flush=True,
+        )
+
+
+def _fmt(x: float | None) -> str:
+    return "" if x is None else f"{x:.1f}"
+
+
+def _fmt_eta(s: float) -> str:
+    s = int(s)
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"

@@ -1,0 +1,264 @@
+"""The game session: one ViZDoom game on one map, speaking Observations.
+
+This and engine.py are the only files that touch vizdoom. Everything a session hands
+out is plain numpy data (observation.py), so features, modules, the agent and the
+runner are tested without the engine.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import vizdoom as vzd
+
+from qdcli import engine
+from qdcli.config import DistanceGrid, GameConfig, MapConfig
+from qdcli.errors import EngineCrash, QdError
+from qdcli.observation import KIND_BY_ACTOR, Observation, VisibleObjects
+
+# Order of state.game_variables; engine.create_game registers at least these.
+_VARS = ("HEALTH", "ARMOR", "AMMO3", "KILLCOUNT", "POSITION_X", "POSITION_Y", "ANGLE")
+
+# ENGINE.md: the depth buffer holds perpendicular distance / 7.2 map units (uint8).
+DEPTH_UNITS_PER_VALUE = 7.2
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def episode_seed(run_seed: int, stream: str, index: int) -> int:
+    """The engine seed of episode `index` of a stream ("train", "eval") of a run seed.
+
+    A pure function of its arguments, so episode k of seed s is the same episode
+    wherever and whenever it is played (resume, another worker, another backend).
+    """
+    ss = np.random.SeedSequence([run_seed, _stream_id(stream), index])
+    return int(ss.generate_state(1, np.uint32)[0] & 0x7FFFFFFF)
+
+
+def _stream_id(stream: str) -> int:
+    return int.from_bytes(stream.encode()[:8].ljust(8, b"\0"), "little")
+
+
+@dataclass(frozen=True)
+class RaySpec:
+    """Depth samples: `rays` columns evenly spread across one screen row."""
+
+    rays: int
+    row: float  # fraction of screen height from the top
+
+    @staticmethod
+    def from_grid(grid: DistanceGrid | None) -> RaySpec | None:
+        return None if grid is None else RaySpec(grid.rays, grid.row)
+
+
+def resolve_wad(map_cfg: MapConfig) -> Path:
+    wad = Path(map_cfg.wad)
+    return wad if wad.is_absolute() else REPO_ROOT / wad
+
+
+class GameSession:
+    """One engine instance playing one map.
+
+    `new_episode(seed)` and `step(action)` return Observations; the terminal one has
+    `done=True` and `end_reason` set from the map's rules (death, timeout, the map's
+    own exit when all items/enemies are gone, or running out of shells).
+    """
+
+    def __init__(
+        self,
+        map_cfg: MapConfig,
+        game_cfg: GameConfig,
+        *,
+        rays: RaySpec | None = None,
+        core: int | None = None,
+        labels: bool = True,
+        extra_args: tuple[str, ...] = (),
+        record_dir: Path | None = None,
+    ) -> None:
+        self.map = map_cfg
+        self.game_cfg = game_cfg
+        self.frameskip = game_cfg.frameskip
+        self._rays = rays
+        self._core = core
+        self._labels = labels
+        self._extra_args = extra_args
+        self._half_fov = game_cfg.fov / 2
+        self._actions = [
+            [i == a for i in range(len(game_cfg.actions))] for a in range(len(game_cfg.actions))
+        ]
+        self._game: vzd.DoomGame | None = None
+        self._start()
+        self._step = 0
+        self._ray_cols: np.ndarray | None = None
+        self._ray_row = 0
+
+    # -- lifecycle -------------------------------------------------------------------
+
+    def _start(self) -> None:
+        wad = resolve_wad(self.map)
+        if not wad.is_file():
+            raise QdError(f"map {self.map.name!r}: no such WAD {wad}")
+        try:
+            self._game = engine.create_game(
+                wad,
+                self.map.lump,
+                buttons=self.game_cfg.actions,
+                resolution=self.game_cfg.resolution,
+                depth=self._rays is not None,
+                labels=self._labels,
+                objects=False,
+                episode_start_time=self.game_cfg.episode_start_time,
+                timeout_tics=self.map.timeout,
+                args=self._extra_args,
+                core=self._core,
+            )
+        except vzd.ViZDoomErrorException as err:
+            raise EngineCrash(f"map {self.map.name!r}: engine failed to start ({err})") from None
+        names = [str(v).split(".")[-1] for v in self._game.get_available_game_variables()]
+        missing = [v for v in _VARS if v not in names]
+        if missing:
+            raise QdError(f"engine session lacks game variables {missing}")
+        self._var_idx = [names.index(v) for v in _VARS]
+
+    def restart(self) -> None:
+        """After an engine crash: a fresh engine on the same map."""
+        self.close()
+        self._start()
+
+    def close(self) -> None:
+        if self._game is not None:
+            try:
+                self._game.close()
+            finally:
+                self._game = None
+
+    def __enter__(self) -> GameSession:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def game(self) -> vzd.DoomGame:
+        """The raw engine, for tests and console commands (cheats)."""
+        assert self._game is not None, "session is closed"
+        return self._game
+
+    # -- playing ---------------------------------------------------------------------
+
+    def new_episode(self, seed: int, record: Path | None = None) -> Observation:
+        """Start an episode with engine seed `seed` (ENGINE.md: set before each episode)."""
+        g = self.game
+        try:
+            g.set_seed(int(seed))
+            g.new_episode(str(record) if record else "")
+        except vzd.ViZDoomErrorException as err:
+            raise EngineCrash(
+                f"engine crashed starting an episode on {self.map.name}: {err}"
+            ) from None
+        self._step = 0
+        return self._observe()
+
+    def step(self, action: int) -> Observation:
+        """Hold button `action` for `frameskip` tics and observe the result."""
+        g = self.game
+        try:
+            g.make_action(self._actions[action], self.frameskip)
+        except vzd.ViZDoomErrorException as err:
+            raise EngineCrash(f"engine crashed on {self.map.name}: {err}") from None
+        self._step += 1
+        return self._observe()
+
+    def _observe(self) -> Observation:
+        g = self.game
+        if g.is_episode_finished():
+            return self._terminal(self._end_reason())
+        state = g.get_state()
+        v = state.game_variables
+        health, armor, shells, kills, x, y, angle = (float(v[i]) for i in self._var_idx)
+        obs = Observation(
+            step=self._step,
+            health=health,
+            armor=armor,
+            shells=int(shells),
+            kills=int(kills),
+            x=x,
+            y=y,
+            angle=angle,
+            objects=self._visible(state.labels, x, y, angle) if self._labels else _NO_OBJECTS,
+            rays=self._sample_rays(state.depth_buffer) if self._rays else _NO_RAYS,
+        )
+        if "no_ammo" in self.map.ends_on and obs.shells <= 0:
+            return _replace_done(obs, "no_ammo")
+        return obs
+
+    def _terminal(self, reason: str) -> Observation:
+        g = self.game
+        gv = vzd.GameVariable
+        return Observation(
+            step=self._step,
+            health=g.get_game_variable(gv.HEALTH),
+            armor=g.get_game_variable(gv.ARMOR),
+            shells=int(g.get_game_variable(gv.AMMO3)),
+            kills=int(g.get_game_variable(gv.KILLCOUNT)),
+            x=g.get_game_variable(gv.POSITION_X),
+            y=g.get_game_variable(gv.POSITION_Y),
+            angle=g.get_game_variable(gv.ANGLE),
+            done=True,
+            end_reason=reason,
+        )
+
+    def _end_reason(self) -> str:
+        g = self.game
+        if g.is_player_dead():
+            return "death"
+        if self.map.timeout and g.get_episode_time() >= self.map.timeout:
+            return "timeout"
+        # The map ended itself (its DECORATE ticker ran Exit_Normal).
+        for reason in ("all_items", "all_enemies"):
+            if reason in self.map.ends_on:
+                return reason
+        return "timeout"
+
+    def _visible(self, labels, px: float, py: float, angle: float) -> VisibleObjects:
+        kinds, dists, bearings, ids = [], [], [], []
+        for label in labels:
+            kind = KIND_BY_ACTOR.get(label.object_name)
+            if kind is None:  # the player's own weapon sprite, dead monsters, decor
+                continue
+            dx = label.object_position_x - px
+            dy = label.object_position_y - py
+            kinds.append(kind)
+            dists.append(math.hypot(dx, dy))
+            bearings.append((math.degrees(math.atan2(dy, dx)) - angle + 180.0) % 360.0 - 180.0)
+            ids.append(label.object_id)
+        if not kinds:
+            return _NO_OBJECTS
+        return VisibleObjects(
+            kind=np.array(kinds, np.int8),
+            distance=np.array(dists, np.float32),
+            bearing=np.array(bearings, np.float32),
+            id=np.array(ids, np.int32),
+        )
+
+    def _sample_rays(self, depth: np.ndarray) -> np.ndarray:
+        if self._ray_cols is None:
+            h, w = depth.shape
+            spec = self._rays
+            self._ray_row = min(h - 1, int(spec.row * h))
+            # Ray i looks through the centre of the i-th of `rays` equal screen slices.
+            self._ray_cols = ((np.arange(spec.rays) + 0.5) * w / spec.rays).astype(np.intp)
+        return depth[self._ray_row, self._ray_cols].astype(np.float32) * DEPTH_UNITS_PER_VALUE
+
+
+_NO_OBJECTS = VisibleObjects.empty()
+_NO_RAYS = np.zeros(0, np.float32)
+
+
+def _replace_done(obs: Observation, reason: str) -> Observation:
+    from dataclasses import replace
+
+    return replace(obs, done=True, end_reason=reason)

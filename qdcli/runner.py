@@ -1,0 +1,647 @@
+"""One seed's run: phases of training with periodic frozen evaluation, logs, checkpoints.
+
+A seed task is a sequence of phases. `qd train`, `rotate` and `finetune` have one
+phase; `qd pretrain --module all` has one phase per module (each a single-module agent
+on its own map), run back to back in the same seed so that seed k's pretrained weights
+for all five modules land in one `seed=<k>/weights.npz` for `finetune --from`.
+
+The loop is the thesis's Algorithm 3 with the Dopamine split: the runner owns the
+episode loop, evaluation, checkpoints and logs; the agent only chooses and learns.
+
+Determinism: every random draw comes from (a) the agent's own generator, seeded from
+the run seed and checkpointed, (b) per-evaluation generators derived from (seed,
+evaluation index), and (c) engine seeds derived from (seed, stream, episode index).
+Resuming from a checkpoint therefore replays exactly what an uninterrupted run does.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from qdcli import schedules
+from qdcli.agent import QDecompositionAgent, transfer_weights
+from qdcli.checkpoint import load_checkpoint, save_checkpoint
+from qdcli.config import MODULE_NAMES, Config, DistanceGrid, MapConfig, Schedule
+from qdcli.errors import EngineCrash, QdError
+from qdcli.game import GameSession, RaySpec, episode_seed
+from qdcli.logs import EPISODES, EVALS, log_path, read_log, seed_dir, write_log
+from qdcli.modules import Module, build_modules, step_events
+from qdcli.weights import ModuleWeights, check_compatible, load_weights, module_fingerprint
+from qdcli.weights import save_weights as write_weights_file
+
+MAX_ENGINE_RESTARTS = 3
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One stretch of training of one agent."""
+
+    name: str  # the module pretrained, else the method
+    modules: tuple[str, ...]
+    maps: tuple[str, ...]  # one map, or the rotation sequence
+    episodes_per_map: int  # rotation period (0: single map)
+    steps: int
+    alpha: Schedule
+    epsilon: Schedule
+    bias: bool
+    eval_map: str
+    init_weights: Path | None = None  # start from these (finetune); None: init_weight
+
+
+@dataclass(frozen=True)
+class SeedTask:
+    """Everything a worker needs to run one seed; picklable."""
+
+    run_dir: Path
+    run: str
+    method: str
+    seed: int
+    config: Config
+    phases: tuple[Phase, ...]
+    eval_every: int
+    eval_episodes: int
+    eval_epsilon: float
+    core: int | None = None
+
+
+@dataclass
+class Progress:
+    """What a seed reports to the display: called often, must stay cheap."""
+
+    seed: int
+    phase: str
+    step: int  # learning steps done, all phases
+    total: int  # learning steps planned, all phases
+    episodes: int
+    last_score: float | None = None
+    last_eval: float | None = None
+    done: bool = False
+    note: str = ""
+
+
+ProgressFn = Callable[[Progress], None]
+
+
+@dataclass
+class _SeedState:
+    """The resumable state of one seed (what the checkpoint holds)."""
+
+    phase_index: int = 0
+    phase_step: int = 0
+    total_step: int = 0
+    episode: int = 0  # training episodes done, all phases
+    eval_index: int = 0  # evaluations done in the current phase
+    agent: dict | None = None  # QDecompositionAgent.state_dict() of the current phase
+    finished: dict[str, np.ndarray] = field(default_factory=dict)  # module -> weights
+    episode_rows: list[dict] = field(default_factory=list)
+    eval_rows: list[dict] = field(default_factory=list)
+    done: bool = False
+
+
+def total_steps(task: SeedTask) -> int:
+    return sum(p.steps for p in task.phases)
+
+
+def map_for_episode(phase: Phase, episode_in_phase: int) -> str:
+    """Rotation: `episodes_per_map` episodes on each map in turn, cycling."""
+    if phase.episodes_per_map <= 0 or len(phase.maps) == 1:
+        return phase.maps[0]
+    return phase.maps[(episode_in_phase // phase.episodes_per_map) % len(phase.maps)]
+
+
+def score_of(map_cfg: MapConfig, totals: dict[str, float]) -> float:
+    rule = map_cfg.score
+    return (
+        rule.items * totals["items"]
+        + rule.kills * totals["kills"]
+        + rule.shots * totals["shots"]
+        + rule.exploration * totals["exploration"]
+    )
+
+
+class _Seed:
+    """Runs one SeedTask; sessions and modules live here, state in `_SeedState`."""
+
+    def __init__(self, task: SeedTask, progress: ProgressFn | None) -> None:
+        self.task = task
+        self.cfg = task.config
+        self.progress = progress or (lambda p: None)
+        self.dir = seed_dir(task.run_dir, task.seed)
+        self.ckpt_path = self.dir / "checkpoint.pkl"
+        self.sessions: dict[str, GameSession] = {}
+        self.attack = self.cfg.game.actions.index("ATTACK")
+        self.total = total_steps(task)
+        self.restarts = 0
+
+    # -- sessions ----------------------------------------------------------------------
+
+    def session(self, map_name: str) -> GameSession:
+        if map_name not in self.sessions:
+            self.sessions[map_name] = GameSession(
+                self.cfg.maps[map_name], self.cfg.game, rays=self._rays(), core=self.task.core
+            )
+        return self.sessions[map_name]
+
+    def _rays(self) -> RaySpec | None:
+        grid = self.cfg.modules["exploration"].grid
+        return RaySpec.from_grid(grid) if isinstance(grid, DistanceGrid) else None
+
+    def close(self) -> None:
+        for s in self.sessions.values():
+            s.close()
+        self.sessions.clear()
+
+    # -- state -------------------------------------------------------------------------
+
+    def load_state(self) -> _SeedState:
+        ckpt = load_checkpoint(self.ckpt_path)
+        if ckpt is None:
+            return _SeedState()
+        st = _SeedState(**{k: v for k, v in ckpt.items() if k != "format" and k != "rows"})
+        # Logs may hold rows written after the checkpoint (a crash in between): the
+        # checkpoint's counts say which rows are part of the consistent state.
+        n_ep, n_ev = ckpt["rows"]
+        st.episode_rows = _read_rows(log_path(self.task.run_dir, self.task.seed, EPISODES))[:n_ep]
+        st.eval_rows = _read_rows(log_path(self.task.run_dir, self.task.seed, EVALS))[:n_ev]
+        if len(st.episode_rows) != n_ep or len(st.eval_rows) != n_ev:
+            raise QdError(
+                f"{self.dir}: logs are shorter than the checkpoint says; "
+                "the seed cannot be resumed (delete the seed folder to rerun it)"
+            )
+        return st
+
+    def save_state(self, st: _SeedState, agent: QDecompositionAgent | None) -> None:
+        write_log(log_path(self.task.run_dir, self.task.seed, EPISODES), st.episode_rows, EPISODES)
+        write_log(log_path(self.task.run_dir, self.task.seed, EVALS), st.eval_rows, EVALS)
+        state = {
+            "phase_index": st.phase_index,
+            "phase_step": st.phase_step,
+            "total_step": st.total_step,
+            "episode": st.episode,
+            "eval_index": st.eval_index,
+            "agent": agent.state_dict() if agent is not None else None,
+            "finished": st.finished,
+            "done": st.done,
+            "rows": (len(st.episode_rows), len(st.eval_rows)),
+        }
+        save_checkpoint(self.ckpt_path, state)
+
+    # -- the run -----------------------------------------------------------------------
+
+    def run(self) -> None:
+        self.dir.mkdir(parents=True, exist_ok=True)
+        while True:
+            try:
+                self._run_from_checkpoint()
+                return
+            except EngineCrash as err:
+                self.close()
+                self.restarts += 1
+                _append_event(
+                    self.dir,
+                    f"engine crash ({err}); restart {self.restarts} from the last checkpoint",
+                )
+                if self.restarts > MAX_ENGINE_RESTARTS:
+                    raise QdError(
+                        f"seed {self.task.seed}: engine crashed "
+                        f"{self.restarts} times, giving up ({err})"
+                    ) from None
+            finally:
+                self.close()
+
+    def _run_from_checkpoint(self) -> None:
+        st = self.load_state()
+        if st.done:
+            self._report(st, done=True)
+            return
+        while st.phase_index < len(self.task.phases):
+            phase = self.task.phases[st.phase_index]
+            modules = build_modules(self.cfg.modules, phase.modules, self.cfg.game.fov, phase.bias)
+            agent = self._agent(phase, modules, st)
+            self._train_phase(phase, modules, agent, st)
+            for name in phase.modules:
+                st.finished[name] = agent.weights[name]  # already a copy
+            st.phase_index += 1
+            st.phase_step = 0
+            st.eval_index = 0
+            self.save_state(st, None)
+        self._write_weights(st)
+        st.done = True
+        self.save_state(st, None)
+        self._report(st, done=True)
+
+    def _agent(self, phase: Phase, modules: list[Module], st: _SeedState) -> QDecompositionAgent:
+        agent = QDecompositionAgent(
+            [m.name for m in modules],
+            [m.n_features for m in modules],
+            len(self.cfg.game.actions),
+            gamma=self.cfg.agent.gamma,
+            init_weight=self.cfg.agent.init_weight,
+            bias_index=[m.layout.bias_index for m in modules],
+            normalize_alpha=self.cfg.agent.normalize_alpha,
+            rng=np.random.default_rng([self.task.seed, st.phase_index, 0xA6E]),
+        )
+        if st.agent is not None:
+            agent.load_state_dict(st.agent)
+        elif phase.init_weights is not None:
+            for m, w in zip(
+                modules, load_init_weights(phase.init_weights, self.cfg, modules), strict=True
+            ):
+                agent.set_weights(m.name, w)
+        return agent
+
+    def _train_phase(
+        self, phase: Phase, modules: list[Module], agent: QDecompositionAgent, st: _SeedState
+    ) -> None:
+        every = self.task.eval_every
+        ckpt_every = max(1, self.cfg.checkpoint_every)
+        if st.phase_step == 0 and st.eval_index == 0:
+            self._evaluate(phase, agent, st)
+            self.save_state(st, agent)
+        next_ckpt = (st.phase_step // ckpt_every + 1) * ckpt_every
+        episode_in_phase = sum(1 for r in st.episode_rows if r["phase"] == phase.name)
+        while st.phase_step < phase.steps:
+            map_name = map_for_episode(phase, episode_in_phase)
+            evaluated = self._train_episode(phase, modules, agent, st, map_name, every)
+            episode_in_phase += 1
+            if st.phase_step >= next_ckpt or evaluated:
+                self.save_state(st, agent)
+                next_ckpt = (st.phase_step // ckpt_every + 1) * ckpt_every
+        # A final evaluation at the end of the phase, unless one just ran there.
+        if self._evals_due(phase, st.phase_step, every) > st.eval_index:
+            self._evaluate(phase, agent, st)
+
+    def _evals_due(self, phase: Phase, step: int, every: int) -> int:
+        """How many evaluations should have run by `step`: one at 0, one per `every`
+        steps, and one at the end of the phase."""
+        if every <= 0:
+            return 1 + (step >= phase.steps)
+        n = 1 + step // every
+        if step >= phase.steps and phase.steps % every:
+            n += 1
+        return n
+
+    def _train_episode(
+        self,
+        phase: Phase,
+        modules: list[Module],
+        agent: QDecompositionAgent,
+        st: _SeedState,
+        map_name: str,
+        every: int,
+    ) -> bool:
+        """Play one training episode (cut short at the phase's step budget). Returns
+        whether an evaluation ran during it."""
+        t0 = time.perf_counter()
+        session = self.session(map_name)
+        map_cfg = session.map
+        obs = session.new_episode(episode_seed(self.task.seed, "train", st.episode))
+        for m in modules:
+            m.reset(obs)
+        step_start = st.phase_step
+        alpha0 = schedules.value(phase.alpha, st.phase_step)
+        eps0 = schedules.value(phase.epsilon, st.phase_step)
+        a = agent.begin_episode([m.features(obs) for m in modules], eps0)
+        n = len(modules)
+        module_reward = np.zeros(n)
+        totals = {"items": 0.0, "kills": 0.0, "shots": 0.0, "exploration": 0.0}
+        pickups = [0, 0, 0]
+        evaluated = False
+        end_reason = "budget"
+        rewards = np.zeros(n)
+        explorer = next((m for m in modules if m.name == "exploration"), None)
+        while True:
+            obs2 = session.step(a)
+            ev = step_events(obs, obs2, a, self.attack)
+            for j, m in enumerate(modules):
+                rewards[j] = m.reward(obs, obs2, ev)
+            module_reward += rewards
+            pickups[0] += ev.pickups_health
+            pickups[1] += ev.pickups_armor
+            pickups[2] += ev.pickups_ammo
+            totals["items"] += ev.pickups_health + ev.pickups_armor + ev.pickups_ammo
+            totals["kills"] += ev.kills
+            totals["shots"] += ev.shots
+            if explorer is not None:
+                totals["exploration"] += explorer.exploration_progress
+            st.phase_step += 1
+            st.total_step += 1
+            alpha = schedules.value(phase.alpha, st.phase_step - 1)
+            if obs2.done:
+                agent.end_episode(rewards, alpha=alpha)
+                end_reason = obs2.end_reason or "timeout"
+            else:
+                eps = schedules.value(phase.epsilon, st.phase_step)
+                features = [m.features(obs2) for m in modules]
+                a = agent.step(rewards, features, alpha=alpha, epsilon=eps)
+            if every > 0 and st.phase_step % every == 0 and st.phase_step < phase.steps:
+                self._evaluate(phase, agent, st)
+                evaluated = True
+            if obs2.done or st.phase_step >= phase.steps:
+                break  # a budget cut mid-episode is logged with end_reason "budget"
+            obs = obs2
+            if st.total_step % 500 == 0:
+                self._report(st, phase=phase)
+        row = {
+            "run": self.task.run,
+            "method": self.task.method,
+            "seed": self.task.seed,
+            "phase": phase.name,
+            "episode": st.episode,
+            "map": map_name,
+            "step_start": step_start,
+            "step_end": st.phase_step,
+            "steps": st.phase_step - step_start,
+            "score": score_of(map_cfg, totals),
+            "reward": float(module_reward.sum()),
+            "kills": int(totals["kills"]),
+            "shots": int(totals["shots"]),
+            "pickups_health": pickups[0],
+            "pickups_armor": pickups[1],
+            "pickups_ammo": pickups[2],
+            "epsilon": eps0,
+            "alpha": alpha0,
+            "end_reason": end_reason,
+            "wall_s": time.perf_counter() - t0,
+        }
+        for j, m in enumerate(modules):
+            row[f"reward_{m.name}"] = float(module_reward[j])
+        for name, rate in agent.episode_obey_rates().items():
+            row[f"obey_{name}"] = rate
+        st.episode_rows.append(row)
+        st.episode += 1
+        self._report(st, phase=phase, last_score=row["score"])
+        return evaluated
+
+    def _evaluate(self, phase: Phase, agent: QDecompositionAgent, st: _SeedState) -> None:
+        """Frozen weights, `eval_episodes` episodes on the phase's evaluation map. The
+        engine seeds depend only on (seed, episode index): every evaluation point plays
+        the same episodes, so curves compare like with like. Its own module instances,
+        since an evaluation may run in the middle of a training episode."""
+        modules = build_modules(self.cfg.modules, phase.modules, self.cfg.game.fov, phase.bias)
+        rng = np.random.default_rng([self.task.seed, st.phase_index, st.eval_index, 0xE7A1])
+        scores = []
+        for i in range(self.task.eval_episodes):
+            result = play_episode(
+                self.session(phase.eval_map),
+                modules,
+                agent,
+                self.attack,
+                seed=episode_seed(self.task.seed, "eval", i),
+                epsilon=self.task.eval_epsilon,
+                rng=rng,
+            )
+            scores.append(result["score"])
+            st.eval_rows.append(
+                {
+                    "run": self.task.run,
+                    "method": self.task.method,
+                    "seed": self.task.seed,
+                    "phase": phase.name,
+                    "eval_index": st.eval_index,
+                    "train_step": st.phase_step,
+                    "eval_episode": i,
+                    **result,
+                }
+            )
+        st.eval_index += 1
+        self._report(st, phase=phase, last_eval=float(np.mean(scores)) if scores else None)
+
+    def _write_weights(self, st: _SeedState) -> None:
+        actions = self.cfg.game.actions
+        entries = []
+        for name in MODULE_NAMES:
+            if name in st.finished:
+                phase = next(p for p in self.task.phases if name in p.modules)
+                entries.append(
+                    ModuleWeights(
+                        name,
+                        st.finished[name],
+                        phase.bias,
+                        module_fingerprint(actions, self.cfg.modules[name]),
+                    )
+                )
+        write_weights_file(self.dir / "weights.npz", actions, entries)
+
+    def _report(
+        self,
+        st: _SeedState,
+        *,
+        phase: Phase | None = None,
+        done: bool = False,
+        last_score: float | None = None,
+        last_eval: float | None = None,
+    ) -> None:
+        self.progress(
+            Progress(
+                seed=self.task.seed,
+                phase=phase.name if phase else "",
+                step=sum(p.steps for p in self.task.phases[: st.phase_index]) + st.phase_step
+                if not done
+                else self.total,
+                total=self.total,
+                episodes=st.episode,
+                last_score=last_score,
+                last_eval=last_eval,
+                done=done,
+            )
+        )
+
+
+def play_episode(
+    session: GameSession,
+    modules: list[Module],
+    agent: QDecompositionAgent,
+    attack: int,
+    *,
+    seed: int,
+    epsilon: float,
+    rng: np.random.Generator,
+    record: Path | None = None,
+) -> dict:
+    """One frozen-weights episode; returns the evaluation columns of its log row."""
+    t0 = time.perf_counter()
+    obs = session.new_episode(seed, record=record)
+    for m in modules:
+        m.reset(obs)
+    totals = {"items": 0.0, "kills": 0.0, "shots": 0.0, "exploration": 0.0}
+    explorer = next((m for m in modules if m.name == "exploration"), None)
+    steps = 0
+    while not obs.done:
+        a = agent.act([m.features(obs) for m in modules], epsilon, rng=rng)
+        obs2 = session.step(a)
+        ev = step_events(obs, obs2, a, attack)
+        for m in modules:  # rewards keep module state (the exploration circle) current
+            m.reward(obs, obs2, ev)
+        totals["items"] += ev.pickups_health + ev.pickups_armor + ev.pickups_ammo
+        totals["kills"] += ev.kills
+        totals["shots"] += ev.shots
+        if explorer is not None:
+            totals["exploration"] += explorer.exploration_progress
+        obs = obs2
+        steps += 1
+    return {
+        "map": session.map.name,
+        "score": score_of(session.map, totals),
+        "kills": int(totals["kills"]),
+        "steps": steps,
+        "end_reason": obs.end_reason,
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def load_init_weights(path: Path, cfg: Config, modules: list[Module]) -> list[np.ndarray]:
+    """Weights for `modules` from a weights file, checked against the config and
+    converted to each module's layout (the pretrain bias column dropped or kept)."""
+    file = load_weights(path)
+    out = []
+    for m in modules:
+        stored = check_compatible(file, path, cfg.game.actions, cfg.modules[m.name])
+        src_bias = stored.weights.shape[1] - 1 if stored.bias else None
+        out.append(transfer_weights(stored.weights, src_bias, m.n_features, m.layout.bias_index))
+    return out
+
+
+def run_seed(task: SeedTask | EvalTask, progress: ProgressFn | None = None) -> None:
+    """Run (or resume) one seed to completion. Raises QdError on unrecoverable input."""
+    if isinstance(task, EvalTask):
+        run_evaluation(task, progress)
+    else:
+        _Seed(task, progress).run()
+
+
+def seed_finished(run_dir: Path, seed: int) -> bool:
+    ckpt = load_checkpoint(seed_dir(run_dir, seed) / "checkpoint.pkl")
+    return bool(ckpt and ckpt.get("done"))
+
+
+def _read_rows(path: Path) -> list[dict]:
+    return read_log(path) if path.exists() else []
+
+
+def _append_event(folder: Path, text: str) -> None:
+    with open(folder / "events.log", "a") as f:
+        f.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {text}\n")
+
+
+def with_core(task: SeedTask, core: int | None) -> SeedTask:
+    return replace(task, core=core)
+
+
+@dataclass(frozen=True)
+class EvalTask:
+    """Frozen weights from a file, `episodes` episodes on one map (`qd evaluate`)."""
+
+    run_dir: Path
+    run: str
+    seed: int
+    config: Config
+    weights: Path
+    map: MapConfig
+    episodes: int
+    epsilon: float
+    core: int | None = None
+    record_dir: Path | None = None
+
+
+def run_evaluation(task: EvalTask, progress: ProgressFn | None = None) -> None:
+    """Evaluate the combined agent of a weights file; writes seed=<k>/evals.parquet.
+
+    A pretrain run's weights are converted exactly as `finetune` converts them (each
+    module's bias column dropped when the finetune method has no bias), so the
+    "pretrained only" line is the finetune runs' starting point.
+    """
+    progress = progress or (lambda p: None)
+    cfg = task.config
+    out = log_path(task.run_dir, task.seed, EVALS)
+    if out.exists():
+        progress(Progress(task.seed, "evaluate", task.episodes, task.episodes, 0, done=True))
+        return
+    bias = cfg.methods["finetune"].bias
+    file_modules = tuple(m for m in MODULE_NAMES if m in load_weights(task.weights).modules)
+    modules = build_modules(cfg.modules, file_modules, cfg.game.fov, bias)
+    agent = QDecompositionAgent(
+        [m.name for m in modules],
+        [m.n_features for m in modules],
+        len(cfg.game.actions),
+        gamma=cfg.agent.gamma,
+        init_weight=cfg.agent.init_weight,
+        bias_index=[m.layout.bias_index for m in modules],
+        rng=np.random.default_rng([task.seed, 0xE7A1]),
+    )
+    for m, w in zip(modules, load_init_weights(task.weights, cfg, modules), strict=True):
+        agent.set_weights(m.name, w)
+    rng = np.random.default_rng([task.seed, 0, 0, 0xE7A1])
+    attack = cfg.game.actions.index("ATTACK")
+    rays = cfg.modules["exploration"].grid
+    rows = []
+    with GameSession(
+        task.map,
+        cfg.game,
+        core=task.core,
+        rays=RaySpec.from_grid(rays) if isinstance(rays, DistanceGrid) else None,
+    ) as session:
+        for i in range(task.episodes):
+            record = None
+            if task.record_dir is not None:
+                task.record_dir.mkdir(parents=True, exist_ok=True)
+                record = task.record_dir / f"seed{task.seed}-ep{i}.lmp"
+            result = play_episode(
+                session,
+                modules,
+                agent,
+                attack,
+                seed=episode_seed(task.seed, "eval", i),
+                epsilon=task.epsilon,
+                rng=rng,
+                record=record,
+            )
+            rows.append(
+                {
+                    "run": task.run,
+                    "method": "evaluate",
+                    "seed": task.seed,
+                    "phase": "evaluate",
+                    "eval_index": 0,
+                    "train_step": 0,
+                    "eval_episode": i,
+                    **result,
+                }
+            )
+            progress(
+                Progress(
+                    task.seed, "evaluate", i + 1, task.episodes, i + 1, last_score=result["score"]
+                )
+            )
+    write_log(out, rows, EVALS)
+    progress(
+        Progress(
+            task.seed,
+            "evaluate",
+            task.episodes,
+            task.episodes,
+            task.episodes,
+            last_eval=float(np.mean([r["score"] for r in rows])),
+            done=True,
+        )
+    )
+
+
+def check_eval_task(task: EvalTask) -> None:
+    """Refuse a missing, corrupt or incompatible weights file before anything runs."""
+    cfg = task.config
+    file = load_weights(task.weights)
+    if not file.modules:
+        raise QdError(f"{task.weights}: holds no module weights")
+    modules = build_modules(
+        cfg.modules,
+        tuple(m for m in MODULE_NAMES if m in file.modules),
+        cfg.game.fov,
+        cfg.methods["finetune"].bias,
+    )
+    load_init_weights(task.weights, cfg, modules)

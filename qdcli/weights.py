@@ -1,0 +1,112 @@
+"""Weights files: per-module weight matrices plus what is needed to reuse them safely.
+
+A weights file (`.npz`) holds, for each module, its (actions x features) matrix and a
+JSON header: the action names, each module's feature layout (grid shape, bias) and a
+fingerprint of its grid config. Loading into a config whose grids differ is refused
+with one clear line instead of producing a silently wrong agent.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import zipfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from qdcli.config import ModuleConfig
+from qdcli.errors import QdError
+from qdcli.logs import atomic_write_bytes
+
+FORMAT = "qd-weights/1"
+
+
+def module_fingerprint(actions: tuple[str, ...], module: ModuleConfig) -> str:
+    """Short stable hash of what fixes a module's weight layout: actions and grid."""
+    blob = json.dumps(
+        {"actions": list(actions), "module": module.name, "grid": asdict(module.grid)},
+        sort_keys=True,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class ModuleWeights:
+    name: str
+    weights: np.ndarray  # (n_actions, n_features), float64
+    bias: bool  # the last column is the constant feature's
+    fingerprint: str
+
+
+@dataclass(frozen=True)
+class WeightsFile:
+    actions: tuple[str, ...]
+    modules: dict[str, ModuleWeights]
+
+
+def save_weights(path: Path, actions: tuple[str, ...], modules: list[ModuleWeights]) -> None:
+    header = {
+        "format": FORMAT,
+        "actions": list(actions),
+        "modules": [
+            {
+                "name": m.name,
+                "bias": m.bias,
+                "fingerprint": m.fingerprint,
+                "shape": list(m.weights.shape),
+            }
+            for m in modules
+        ],
+    }
+    arrays = {f"w_{m.name}": np.asarray(m.weights, dtype=np.float64) for m in modules}
+    buf = io.BytesIO()
+    np.savez(buf, header=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8), **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_weights(path: Path) -> WeightsFile:
+    path = Path(path)
+    if not path.is_file():
+        raise QdError(f"{path}: no such weights file")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            header = json.loads(bytes(data["header"]).decode())
+            if header.get("format") != FORMAT:
+                raise ValueError(f"format {header.get('format')!r}, expected {FORMAT!r}")
+            modules = {}
+            for m in header["modules"]:
+                w = np.array(data[f"w_{m['name']}"], dtype=np.float64)
+                if list(w.shape) != m["shape"] or w.shape[0] != len(header["actions"]):
+                    raise ValueError(f"module {m['name']}: matrix shape {w.shape} is inconsistent")
+                modules[m["name"]] = ModuleWeights(m["name"], w, bool(m["bias"]), m["fingerprint"])
+    except QdError:
+        raise
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as err:
+        raise QdError(f"{path}: corrupt weights file ({err})") from None
+    return WeightsFile(tuple(header["actions"]), modules)
+
+
+def check_compatible(
+    file: WeightsFile, path: Path, actions: tuple[str, ...], module: ModuleConfig
+) -> ModuleWeights:
+    """The stored weights of `module.name`, refused with one line if the layouts differ."""
+    if file.actions != tuple(actions):
+        raise QdError(
+            f"{path}: weights were trained with actions {list(file.actions)}, "
+            f"the config has {list(actions)}"
+        )
+    if module.name not in file.modules:
+        raise QdError(
+            f"{path}: no weights for module {module.name!r} "
+            f"(it has {', '.join(file.modules) or 'none'})"
+        )
+    stored = file.modules[module.name]
+    if stored.fingerprint != module_fingerprint(actions, module):
+        raise QdError(
+            f"{path}: module {module.name!r} was trained with a different feature "
+            "grid than the config's (incompatible weights)"
+        )
+    return stored

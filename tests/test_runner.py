@@ -1,0 +1,207 @@
+"""Training runs end to end with the real engine: logs, determinism, resume, bad input."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from qdcli.cli import app
+from qdcli.logs import WALL_CLOCK_COLUMNS, read_run
+from qdcli.weights import load_weights
+
+QUICK = "experiments/quick.toml"
+runner = CliRunner()
+
+
+def qd(*args: str) -> tuple[int, str]:
+    result = runner.invoke(app, [str(a) for a in args])
+    return result.exit_code, result.output
+
+
+def train(results: Path, name: str, *extra: str, method: str = "train") -> Path:
+    code, out = qd(method, "--config", QUICK, "--results", results, "--name", name, *extra)
+    assert code == 0, out
+    return results / name
+
+
+def frames(run_dir: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    eps = read_run(run_dir, "episodes").drop(columns=list(WALL_CLOCK_COLUMNS) + ["run"])
+    evs = read_run(run_dir, "evals").drop(columns=list(WALL_CLOCK_COLUMNS) + ["run"])
+    return eps, evs
+
+
+def assert_same_run(a: Path, b: Path) -> None:
+    ea, va = frames(a)
+    eb, vb = frames(b)
+    pd.testing.assert_frame_equal(ea, eb)
+    pd.testing.assert_frame_equal(va, vb)
+    for wa in sorted(a.glob("seed=*/weights.npz")):
+        fa = load_weights(wa)
+        fb = load_weights(b / wa.parent.name / "weights.npz")
+        for name, m in fa.modules.items():
+            np.testing.assert_array_equal(m.weights, fb.modules[name].weights)
+
+
+SMALL = ("--seeds", "2", "--steps", "1200", "--eval-every", "600", "--eval-episodes", "1")
+
+
+def test_train_logs_have_the_schema_and_sane_numbers(tmp_path):
+    run = train(tmp_path, "t", *SMALL, "--workers", "1")
+    eps, evs = frames(run)
+    assert set(eps.seed) == {0, 1}
+    for _, seed_eps in eps.groupby("seed"):
+        # Episodes tile the step budget exactly: no gap, no overlap, last one cut at 1200.
+        assert seed_eps.step_start.iloc[0] == 0
+        assert (seed_eps.step_start.iloc[1:].to_numpy() == seed_eps.step_end.iloc[:-1]).all()
+        assert seed_eps.step_end.iloc[-1] == 1200
+        assert (seed_eps.steps == seed_eps.step_end - seed_eps.step_start).all()
+    assert set(eps["map"]) == {"deathmatch_practice"}
+    assert (eps.score == 100 * eps.kills).all()
+    assert set(eps.end_reason) <= {"death", "timeout", "budget"}
+    assert eps.reward.to_numpy() == pytest.approx(
+        eps[[f"reward_{m}" for m in ("ammo", "health", "armor", "shooting", "exploration")]]
+        .sum(axis=1)
+        .to_numpy()
+    )
+    assert eps.epsilon.iloc[0] == pytest.approx(0.3)  # the train schedule's start
+    # Evaluations at 0, 600 and 1200 steps, one validation episode each, per seed.
+    assert sorted(set(evs.train_step)) == [0, 600, 1200]
+    assert set(evs["map"]) == {"validation"}
+    assert len(evs) == 2 * 3
+    run_toml = (run / "run.toml").read_text()
+    assert 'method = "train"' in run_toml and "git_commit" in run_toml and "vizdoom" in run_toml
+
+
+def test_same_seed_same_results_whatever_the_worker_count(tmp_path):
+    one = train(tmp_path, "one", *SMALL, "--workers", "1")
+    two = train(tmp_path, "two", *SMALL, "--workers", "2")
+    assert_same_run(one, two)
+
+
+def test_rotation_cycles_maps_and_scores_each_by_its_rule(tmp_path):
+    run = train(tmp_path, "r", "--seeds", "1", "--steps", "2500", "--eval-every", "0",
+                "--eval-episodes", "1", "--workers", "1", method="rotate")
+    eps, _ = frames(run)
+    # quick.toml rotates every episode, in the thesis's order.
+    order = ["health_gathering", "ammo_gathering", "armor_gathering", "shooting_practice",
+             "navigation_practice", "deathmatch_practice"]
+    assert list(eps["map"]) == [order[i % 6] for i in range(len(eps))]
+    items = eps[eps["map"].str.endswith("gathering")]
+    picked = items.pickups_health + items.pickups_ammo + items.pickups_armor
+    assert (items.score == 10 * picked).all()
+    shoot = eps[eps["map"] == "shooting_practice"]
+    assert (shoot.score == 100 * shoot.kills - 10 * shoot.shots).all()
+
+
+def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
+    args = ["rotate", "--config", QUICK, "--results", str(tmp_path), "--seeds", "1",
+            "--steps", "6000", "--eval-every", "2000", "--eval-episodes", "1",
+            "--checkpoint-every", "500", "--workers", "1"]
+    reference = train(tmp_path, "ref", *args[5:], method="rotate")
+    cmd = [sys.executable, "-m", "qdcli", *args, "--name", "cut"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    ckpt = tmp_path / "cut" / "seed=0" / "checkpoint.pkl"
+    deadline = time.monotonic() + 120
+    # Kill it once it has checkpointed past the first evaluation but is not done.
+    while time.monotonic() < deadline and proc.poll() is None:
+        if ckpt.exists() and ckpt.stat().st_size and _checkpoint_step(ckpt) >= 2500:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run finished before it could be interrupted"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    cut_at = _checkpoint_step(ckpt)
+    assert 2500 <= cut_at < 6000
+    code, out = qd(*args, "--name", "cut", "--resume")
+    assert code == 0, out
+    assert_same_run(reference, tmp_path / "cut")
+
+
+def _checkpoint_step(path: Path) -> int:
+    from qdcli.checkpoint import load_checkpoint
+
+    try:
+        return load_checkpoint(path)["phase_step"]
+    except Exception:
+        return -1
+
+
+def test_an_existing_run_is_refused_and_left_alone(tmp_path):
+    run = train(tmp_path, "t", "--seeds", "1", "--steps", "300", "--eval-every", "0",
+                "--eval-episodes", "1", "--workers", "1")
+    before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    code, out = qd("train", "--config", QUICK, "--results", tmp_path, "--name", "t",
+                   "--steps", "300")
+    assert code == 2
+    assert "already exists" in out and "Traceback" not in out
+    assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["pretrain", "--module", "jumping"], "unknown module 'jumping'"),
+        (["train", "--seeds", "0"], "--seeds: must be >= 1"),
+        (["train", "--steps", "-5"], "steps"),
+        (["train", "--seed-list", "1,x"], "--seed-list"),
+        (["train", "--workers", "0"], "--workers"),
+        (["finetune", "--from", "/nonexistent/run"], "not a run directory"),
+        (["evaluate", "--weights", "/nonexistent.npz"], "no such run folder or weights file"),
+        (["evaluate", "--weights", "README.md", "--map", "mars"], "unknown map 'mars'"),
+        (["train", "--resume"], "--resume needs --name"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
+    code, out = qd(*args, "--config", QUICK, "--results", tmp_path)
+    assert code == 2, out
+    assert message in out
+    assert "Traceback" not in out
+    assert len(out.strip().splitlines()) == 1
+    assert not any(tmp_path.iterdir())  # nothing was created
+
+
+def test_corrupt_weights_file_is_refused(tmp_path):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip file at all")
+    code, out = qd("evaluate", "--config", QUICK, "--weights", bad, "--results",
+                   tmp_path / "res", "--episodes", "1")
+    assert code == 2 and "corrupt weights file" in out
+    assert not (tmp_path / "res").exists()
+
+
+def test_finetune_starts_from_the_pretrained_weights(tmp_path):
+    pre = train(tmp_path, "pre", "--seeds", "2", "--steps", "300", "--eval-every", "0",
+                "--eval-episodes", "1", "--workers", "1", method="pretrain")
+    eps, evs = frames(pre)
+    assert list(dict.fromkeys(eps.phase)) == ["ammo", "health", "armor", "shooting", "exploration"]
+    weights = load_weights(pre / "seed=0" / "weights.npz")
+    assert set(weights.modules) == {"ammo", "health", "armor", "shooting", "exploration"}
+    assert all(m.bias for m in weights.modules.values())
+
+    code, out = qd("evaluate", "--config", QUICK, "--weights", pre, "--episodes", "2",
+                   "--results", tmp_path, "--name", "pre-only", "--workers", "1")
+    assert code == 0, out
+    fine = train(tmp_path, "fine", "--from", str(pre), "--seeds", "2", "--steps", "300",
+                 "--eval-every", "0", "--eval-episodes", "2", "--workers", "1",
+                 method="finetune")
+    _, fine_evs = frames(fine)
+    start = fine_evs[fine_evs.train_step == 0].sort_values(["seed", "eval_episode"])
+    only = read_run(tmp_path / "pre-only", "evals").sort_values(["seed", "eval_episode"])
+    # The finetune's first evaluation is the pretrained-only agent, episode for episode.
+    assert start.score.tolist() == only.score.tolist()
+    assert start.steps.tolist() == only.steps.tolist()
+
+    code, out = qd("finetune", "--config", QUICK, "--from", pre, "--seeds", "3",
+                   "--results", tmp_path, "--name", "too-many")
+    assert code == 2 and "has no finished seed 2" in out
+    assert not (tmp_path / "too-many").exists()
