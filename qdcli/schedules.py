@@ -19,6 +19,11 @@ def value(schedule: Schedule, step: int | np.ndarray) -> float | np.ndarray:
     Returns a float for an int step, else a float64 array of `step`'s shape.
     Negative steps are treated as step 0; `schedule.steps == 0` means `end` at once.
     """
+    if isinstance(step, int | np.integer):  # the runner's per-step call: plain floats, fast
+        if schedule.steps <= 0 or step >= schedule.steps:
+            return float(schedule.end)
+        frac = max(int(step), 0) / schedule.steps
+        return float(schedule.start + (schedule.end - schedule.start) * frac)
     if schedule.steps <= 0:
         if np.ndim(step) == 0:
             return float(schedule.end)

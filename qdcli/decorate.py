@@ -1,0 +1,217 @@
+"""DECORATE and MAPINFO text for the actors our maps need (no ACS compiler exists).
+
+Every in-map mechanic is a DECORATE actor placed as a map thing:
+- QdPlayer: the shotgun-only player class, its start health and shells from the map.
+- QdShell / QdShellBox: plain subclasses, so a ticker can count them (a `Shell`
+  check would also match the shells the player carries and never reach zero).
+- PassiveImp: an imp that roams with A_Wander and has no attack states.
+- Drains: a ticker that every `every` tics gives the player a CustomInventory whose
+  pickup takes `amount` of health, shells or armor, so every item stays collectable.
+- Spawners: batch (N imps, the next N once none is alive) or timed (N at start,
+  then one every `every` tics), cycling through the map's spawn spots.
+- Enders: Exit_Normal once no item (or no monster) of the map's classes is left.
+- Random start: at tic 1, teleports the player to one of the start spots, picked
+  with the engine's seeded RNG (so the episode seed decides it).
+
+A map thing's first frame lasts a random 1..N tics (the engine desynchronises
+animations), so every mechanic starts with a fixed 1-tic frame before its timing.
+
+Pitfalls that segfault the engine (ENGINE.md): a state label named `Wait:`, several
+frames on one line ending in `stop`, and a jump check on the frame it jumps to; every
+check frame here is a separate 0-tic frame after a waiting frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from math import gcd
+
+# doomednums of our own actors (free range above the stock games' numbers).
+DOOMEDNUM = {
+    "QdShell": 21001,
+    "QdShellBox": 21002,
+    "PassiveImp": 21003,
+    "QdItemEnder": 21010,
+    "QdMonsterEnder": 21011,
+    "QdSpawner": 21020,
+    "QdDrainHealth": 21030,
+    "QdDrainShells": 21031,
+    "QdDrainArmor": 21032,
+    "QdRandomStart": 21040,
+}
+START_TID = 1000
+"""TID of the TeleportDest at start spot 0; spot i has START_TID + i."""
+
+# What each drain's pickup does to the player.
+_DRAIN_ACTION = {
+    "health": "DamageThing({amount}, 0)",  # ordinary damage: the player dies at 0
+    "shells": 'A_TakeInventory("Shell", {amount})',
+    "armor": 'A_TakeInventory("BasicArmor", {amount})',
+}
+DRAINS = tuple(_DRAIN_ACTION)
+
+_MARKER = "+NOBLOCKMAP\n  +NOGRAVITY\n  +NOTONAUTOMAP\n  +DONTSPLASH"
+
+
+@dataclass(frozen=True)
+class Drain:
+    """Take `amount` of `what` (health | shells | armor) from the player every `every` tics."""
+
+    what: str
+    amount: int
+    every: int
+
+
+@dataclass(frozen=True)
+class Spawner:
+    """kind: "batch" (`count` imps, the next `count` once none is alive) or "timed"
+    (`count` at start, then one every `every` tics). spots: (x, y, angle) in map units
+    and degrees, used in order and cyclically; `origin` is where the spawner stands."""
+
+    kind: str
+    monster: str  # actor class, e.g. "DoomImp"
+    count: int
+    every: int
+    spots: tuple[tuple[int, int, int], ...]
+
+
+def _actor(header: str, body: str) -> str:
+    return f"actor {header}\n{{\n  {body}\n}}\n"
+
+
+def player_class(health: int, shells: int) -> str:
+    """The shotgun-only player: only slot 3, `health` at spawn (max 100), `shells` shells."""
+    items = '  Player.StartItem "Shotgun"\n'
+    if shells:
+        items += f'  Player.StartItem "Shell", {shells}\n'
+    return (
+        "actor QdPlayer : DoomPlayer\n{\n"
+        f"  Health {health}\n  Player.MaxHealth 100\n"
+        '  Player.DisplayName "QdPlayer"\n'
+        f"{items}"
+        "  Player.WeaponSlot 3, Shotgun\n}\n"
+    )
+
+
+def item_classes() -> str:
+    return _actor(f"QdShell : Shell {DOOMEDNUM['QdShell']}", "") + _actor(
+        f"QdShellBox : ShellBox {DOOMEDNUM['QdShellBox']}", ""
+    )
+
+
+def passive_imp() -> str:
+    """An imp that wanders from its first tic and has no Melee/Missile state."""
+    walk = "TROO AABBCCDD 3 A_Wander\n    Loop"
+    return (
+        f"actor PassiveImp : DoomImp {DOOMEDNUM['PassiveImp']}\n{{\n  States\n  {{\n"
+        f"  Spawn:\n    {walk}\n  See:\n    {walk}\n"
+        "  Melee:\n    Stop\n  Missile:\n    Stop\n  }\n}\n"
+    )
+
+
+def ender(name: str, classes: tuple[str, ...], radius: int, period: int = 4) -> str:
+    """Exit_Normal once no actor of `classes` is within `radius` (every `period` tics)."""
+    checks = "".join(
+        f'    TNT1 A 0 A_CheckProximity("Idle", "{c}", {radius}, 1, CPXF_NOZ)\n' for c in classes
+    )
+    return (
+        f"actor {name} {DOOMEDNUM[name]}\n{{\n  {_MARKER}\n  States\n  {{\n"
+        f"  Spawn:\n    TNT1 A 1\n  Idle:\n    TNT1 A {period}\n{checks}"
+        "    TNT1 A 0 Exit_Normal(0)\n    Stop\n  }\n}\n"
+    )
+
+
+def drain(d: Drain, radius: int) -> str:
+    """A ticker giving the player `QdDrain<What>Item` every `d.every` tics."""
+    what = d.what.capitalize()
+    action = _DRAIN_ACTION[d.what].format(amount=d.amount)
+    item = (
+        f"actor QdDrain{what}Item : CustomInventory\n{{\n  +INVENTORY.ALWAYSPICKUP\n"
+        f"  States\n  {{\n  Pickup:\n    TNT1 A 0 {action}\n    Stop\n  }}\n}}\n"
+    )
+    ticker = (
+        f"actor QdDrain{what} {DOOMEDNUM['QdDrain' + what]}\n{{\n  {_MARKER}\n"
+        f"  States\n  {{\n  Spawn:\n    TNT1 A 1\n  Drain:\n    TNT1 A {d.every}\n"
+        f'    TNT1 A 0 A_RadiusGive("QdDrain{what}Item", {radius}, RGF_PLAYERS | RGF_NOSIGHT)\n'
+        "    Loop\n  }\n}\n"
+    )
+    return item + ticker
+
+
+def _spawn_frame(s: Spawner, origin: tuple[int, int], spot: tuple[int, int, int]) -> str:
+    dx, dy = spot[0] - origin[0], spot[1] - origin[1]
+    return (
+        f'    TNT1 A 0 A_SpawnItemEx("{s.monster}", {dx}, {dy}, 0, 0, 0, 0, {spot[2]}, '
+        "SXF_ABSOLUTEPOSITION | SXF_ABSOLUTEANGLE)\n"
+    )
+
+
+def spawner(s: Spawner, radius: int) -> str:
+    """The spawner actor; it stands at the first spot, offsets are relative to it."""
+    origin = s.spots[0][:2]
+    n = len(s.spots)
+    lines = ["  Spawn:\n    TNT1 A 1\n"]  # one tic so the player exists before monsters
+    if s.kind == "batch":
+        batches = n // gcd(n, s.count)  # batches before the spot cycle repeats
+        for b in range(batches):
+            lines.append(f"  Batch{b}:\n")
+            for i in range(s.count):
+                lines.append(_spawn_frame(s, origin, s.spots[(b * s.count + i) % n]))
+            # Wait while any monster lives; the check is a separate 0-tic frame.
+            lines.append(
+                f"  Hold{b}:\n    TNT1 A 35\n"
+                f'    TNT1 A 0 A_CheckProximity("Hold{b}", "{s.monster}", {radius}, 1, CPXF_NOZ)\n'
+            )
+        lines.append("    Goto Batch0\n")
+    else:
+        for i in range(s.count):
+            lines.append(_spawn_frame(s, origin, s.spots[i % n]))
+        lines.append("  Cycle:\n")
+        for k in range(n):  # one period of the spot cycle
+            lines.append(f"    TNT1 A {s.every}\n")
+            lines.append(_spawn_frame(s, origin, s.spots[(s.count + k) % n]))
+        lines.append("    Goto Cycle\n")
+    return (
+        f"actor QdSpawner {DOOMEDNUM['QdSpawner']}\n{{\n  {_MARKER}\n  States\n  {{\n"
+        + "".join(lines)
+        + "  }\n}\n"
+    )
+
+
+def random_start(starts: tuple[tuple[int, int, int], ...], radius: int) -> str:
+    """At tic 1, move the player to one of `starts` (x, y, angle), chosen uniformly.
+
+    The ticker draws `random(0, n-1)` (the engine's seeded RNG) into a user variable
+    and gives the player QdStart<i>, whose pickup teleports it to TeleportDest TID
+    START_TID + i and turns it to the spot's angle. Teleport_NoFog with useangle 0
+    keeps the angle but, unlike an angle-changing teleport, does not freeze the
+    player for 18 tics; so the angle is set afterwards with A_SetAngle.
+    """
+    n = len(starts)
+    items = "".join(
+        f"actor QdStart{i} : CustomInventory\n{{\n  +INVENTORY.ALWAYSPICKUP\n"
+        f"  States\n  {{\n  Pickup:\n    TNT1 A 0 Teleport_NoFog({START_TID + i}, 0, 0)\n"
+        f"    TNT1 A 0 A_SetAngle({a})\n    Stop\n  }}\n}}\n"
+        for i, (_, _, a) in enumerate(starts)
+    )
+    checks = "".join(f'    TNT1 A 0 A_JumpIf(user_spot == {i}, "Give{i}")\n' for i in range(n - 1))
+    gives = "".join(
+        f"  Give{i}:\n"
+        f'    TNT1 A 0 A_RadiusGive("QdStart{i}", {radius}, RGF_PLAYERS | RGF_NOSIGHT)\n'
+        "    Stop\n"
+        for i in range(n)
+    )
+    ticker = (
+        f"actor QdRandomStart {DOOMEDNUM['QdRandomStart']}\n{{\n  {_MARKER}\n"
+        "  var int user_spot;\n"
+        "  States\n  {\n  Spawn:\n    TNT1 A 1\n"
+        f'    TNT1 A 0 A_SetUserVar("user_spot", random(0, {n - 1}))\n'
+        f"{checks}    Goto Give{n - 1}\n{gives}"
+        "  }\n}\n"
+    )
+    return items + ticker
+
+
+def mapinfo() -> str:
+    """MAPINFO selecting our player class (the only one the game offers)."""
+    return 'gameinfo\n{\n  PlayerClasses = "QdPlayer"\n}\n'

@@ -1,0 +1,26 @@
+"""Shared fixtures: a factory for real-engine games on the project's maps."""
+
+from __future__ import annotations
+
+import pytest
+
+from qdcli.engine import create_game
+from qdcli.maps import MAP_SOURCES_DIR
+
+
+@pytest.fixture
+def map_game():
+    """make(name, **create_game kwargs) -> an initialized game on maps/<name>.wad with
+    objects info and console cheats on; every game made is closed after the test."""
+    games = []
+
+    def make(name: str, **kwargs):
+        kwargs.setdefault("objects", True)
+        kwargs.setdefault("args", ("+sv_cheats 1",))
+        game = create_game(MAP_SOURCES_DIR / f"{name}.wad", **kwargs)
+        games.append(game)
+        return game
+
+    yield make
+    for game in games:
+        game.close()
