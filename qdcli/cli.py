@@ -14,6 +14,7 @@ from typer.core import TyperGroup
 
 from qdcli.cli_config import config_app
 from qdcli.cli_maps import maps_app
+from qdcli.cli_plot import register as register_plot
 from qdcli.cli_train import register as register_training
 from qdcli.errors import QdError
 
@@ -39,6 +40,7 @@ app = typer.Typer(
 app.add_typer(maps_app, name="maps")
 app.add_typer(config_app, name="config")
 register_training(app)
+register_plot(app)
 
 
 @app.command()

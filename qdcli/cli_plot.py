@@ -1,0 +1,99 @@
+"""`qd plot` and `qd summary`: parse options, call qdcli.figures / qdcli.summary, print."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from qdcli.errors import QdError
+
+RunsArg = Annotated[
+    list[Path] | None, typer.Argument(help="Run directories (results/<run>).", show_default=False)
+]
+
+
+def plot(
+    runs: RunsArg = None,
+    out: Annotated[Path, typer.Option("--out", help="Folder for figures and data.")] = Path(
+        "figures"
+    ),
+    formats: Annotated[
+        str, typer.Option("--format", help="Image formats, comma-separated: png,svg,pdf.")
+    ] = "png,svg",
+    points: Annotated[
+        int, typer.Option("--points", help="Points of a training curve's common step grid.")
+    ] = 100,
+    ci: Annotated[
+        str, typer.Option("--ci", help="Confidence interval across seeds: bootstrap or t.")
+    ] = "bootstrap",
+    seed: Annotated[int, typer.Option("--seed", help="Random state of the bootstrap.")] = 0,
+    weights: Annotated[
+        Path | None,
+        typer.Option("--weights", help="Draw a weights file's module weights (Figure 18)."),
+    ] = None,
+    module: Annotated[
+        str | None, typer.Option("--module", help="With --weights: only this module.")
+    ] = None,
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config", help="With --weights: grid shapes from this config, not the run's."
+        ),
+    ] = None,
+) -> None:
+    """Draw the thesis's figures from runs (training curves, rotation and pretrain
+    panels, validation comparison) or a weights file; writes each figure's data too."""
+    from qdcli import figures
+
+    fmts = figures.parse_formats(formats)
+    if weights is None and (module is not None or config is not None):
+        raise QdError("--module and --config only apply with --weights FILE")
+    results = []
+    if weights is not None:
+        results.append(figures.plot_weights(weights, out, fmts, module=module, config=config))
+    if runs or weights is None:
+        options = figures.Options(points=points, ci=ci, seed=seed)
+        results.append(figures.plot_runs(runs or [], out, fmts, options))
+    for res in results:
+        for note in res.notes:
+            typer.echo(f"note: {note}", err=True)
+    files = [f for res in results for f in res.files]
+    typer.echo(f"wrote {len(files)} files:")
+    for f in files:
+        typer.echo(f"  {f}")
+
+
+def summary(
+    runs: RunsArg = None,
+    fmt: Annotated[
+        str, typer.Option("--format", help="table (rich), csv or markdown (to stdout).")
+    ] = "table",
+    ci: Annotated[
+        str, typer.Option("--ci", help="CI of the final mean across seeds: bootstrap or t.")
+    ] = "bootstrap",
+    seed: Annotated[int, typer.Option("--seed", help="Random state of the bootstrap.")] = 0,
+) -> None:
+    """Per-run final evaluation (mean and IQM with 95% CIs, best seed), obey rates and,
+    for several runs, the probability of improvement of each pair."""
+    from qdcli import summary as sm
+
+    if fmt not in sm.FORMATS:
+        raise QdError(f"--format: expected one of {', '.join(sm.FORMATS)}, got {fmt!r}")
+    rows, pairs = sm.summarize(runs or [], ci=ci, seed=seed)
+    if fmt == "csv":
+        typer.echo(sm.render_csv(rows, pairs), nl=False)
+    elif fmt == "markdown":
+        typer.echo(sm.render_markdown(rows, pairs), nl=False)
+    else:
+        from rich.console import Console
+
+        console = Console()
+        for table in sm.render_tables(rows, pairs):
+            console.print(table)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("plot")(plot)
+    app.command("summary")(summary)

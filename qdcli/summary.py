@@ -1,0 +1,223 @@
+"""Per-run summary statistics for `qd summary`: final scores with CIs, IQM, obey rates.
+
+The seed is the unit: a seed's final evaluation score is the mean over the episodes of
+its last evaluation (its highest eval_index; for an evaluate run, all its episodes).
+Across seeds: mean with a 95% CI, IQM with a bootstrap CI, the best seed. Obey rates
+are each seed's mean over its training episodes in the last 10% of its training steps,
+then averaged over seeds. A pretrain run gives one row per module (phase): its
+evaluations are on that module's own map.
+
+`summarize` returns plain DataFrames; `render_*` turn them into a rich table, CSV or
+Markdown text. Nothing here prints.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from rich.table import Table
+from rich.text import Text
+
+from qdcli import stats
+from qdcli.config import MODULE_NAMES
+from qdcli.errors import QdError
+from qdcli.figures import load_run
+from qdcli.logs import EPISODES, EVALS, read_run
+
+FORMATS = ("table", "csv", "markdown")
+LAST_FRACTION = 0.10  # obey rates: the last 10% of each seed's training steps
+OBEY = tuple(f"obey_{m}" for m in MODULE_NAMES)
+_EVAL_COLUMNS = ["seed", "phase", "map", "eval_index", "score"]
+_EPISODE_COLUMNS = ["seed", "phase", "step_end", *OBEY]
+
+
+def final_scores(evals: pd.DataFrame) -> pd.Series:
+    """Each seed's mean score over the episodes of its last evaluation (index = seed)."""
+    last = evals.groupby("seed")["eval_index"].transform("max")
+    return evals[evals["eval_index"] == last].groupby("seed")["score"].mean()
+
+
+def obey_rates(episodes: pd.DataFrame, fraction: float = LAST_FRACTION) -> dict[str, float]:
+    """Mean obey rate per module over each seed's last `fraction` of training steps.
+
+    episodes: one phase's rows (seed, step_end, obey_<m>). A seed's window is episodes
+    ending after (1 - fraction) x its last step_end; seed means are averaged (NaN
+    where a module never had a signal).
+    """
+    last = episodes.groupby("seed")["step_end"].transform("max")
+    tail = episodes[episodes["step_end"] > (1.0 - fraction) * last]
+    per_seed = tail.groupby("seed")[list(OBEY)].mean()
+    return {m: float(per_seed[c].mean()) for m, c in zip(MODULE_NAMES, OBEY, strict=True)}
+
+
+def _steps_per_seed(episodes: pd.DataFrame) -> int:
+    """The fewest learning steps any seed completed (phases' counters added up)."""
+    per = episodes.groupby(["seed", "phase"])["step_end"].max().groupby("seed").sum()
+    return int(per.min())
+
+
+def _row(run, phase, evals, episodes, ci, n_boot, seed) -> dict:
+    scores = final_scores(evals)
+    x = scores.to_numpy(dtype=float)
+    # A fresh generator per statistic: a row's numbers do not depend on the other runs.
+    mean, lo, hi = stats.mean_ci(x, method=ci, n_boot=n_boot, rng=np.random.default_rng(seed))
+    q, qlo, qhi = stats.iqm_ci(x, n_boot=n_boot, rng=np.random.default_rng(seed))
+    row = {
+        "run": run.name,
+        "method": run.method,
+        "phase": phase,
+        "eval_map": ", ".join(sorted(evals["map"].unique())),
+        "seeds": int(len(x)),
+        "steps": _steps_per_seed(episodes) if episodes is not None else 0,
+        "final_mean": float(mean[0]),
+        "final_lo": float(lo[0]),
+        "final_hi": float(hi[0]),
+        "iqm": q,
+        "iqm_lo": qlo,
+        "iqm_hi": qhi,
+        "max": float(x.max()),
+        "best_seed": int(scores.idxmax()),
+    }
+    rates = obey_rates(episodes) if episodes is not None else {m: math.nan for m in MODULE_NAMES}
+    row.update({f"obey_{m}": v for m, v in rates.items()})
+    row["episodes"] = int(len(episodes)) if episodes is not None else 0
+    row["_scores"] = x
+    return row
+
+
+def summarize(
+    run_dirs: Sequence[Path], *, ci: str = "bootstrap", n_boot: int = 2000, seed: int = 0
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(rows, pairs) for the given runs.
+
+    rows: one per run (one per module for a pretrain run) with seeds, steps (per seed),
+    final_mean/lo/hi, iqm/lo/hi, max, best_seed, obey_<module>, episodes.
+    pairs: for every two rows evaluated on the same map(s), the probability that the
+    first row's method beats the second's on final scores, with its bootstrap CI
+    (columns x, y, poi, lo, hi). Empty with fewer than two such rows.
+    """
+    if not run_dirs:
+        raise QdError("no run directories given (qd summary RUN...)")
+    if ci not in stats.METHODS:
+        raise QdError(f"--ci: expected one of {', '.join(stats.METHODS)}, got {ci!r}")
+    rows = []
+    for path in run_dirs:
+        run = load_run(path)
+        evals = read_run(run.path, EVALS, _EVAL_COLUMNS)
+        if evals.empty:
+            raise QdError(f"{run.path}: evaluation logs hold no rows")
+        episodes = None
+        if run.method != "evaluate":
+            episodes = read_run(run.path, EPISODES, _EPISODE_COLUMNS)
+        phases = list(evals["phase"].unique()) if run.method == "pretrain" else [None]
+        for phase in phases:
+            ev = evals if phase is None else evals[evals["phase"] == phase]
+            ep = episodes
+            if phase is not None and episodes is not None:
+                ep = episodes[episodes["phase"] == phase]
+            rows.append(_row(run, phase or run.method, ev, ep, ci, n_boot, seed))
+    pairs = []
+    for a, b in itertools.combinations(rows, 2):
+        if a["eval_map"] != b["eval_map"]:
+            continue
+        p, lo, hi = stats.probability_of_improvement_ci(
+            a["_scores"], b["_scores"], n_boot=n_boot, rng=np.random.default_rng(seed)
+        )
+        pairs.append({"x": _label(a), "y": _label(b), "poi": p, "lo": lo, "hi": hi})
+    table = pd.DataFrame([{k: v for k, v in r.items() if k != "_scores"} for r in rows])
+    return table, pd.DataFrame(pairs, columns=["x", "y", "poi", "lo", "hi"])
+
+
+def _label(row: dict) -> str:
+    return row["run"] if row["phase"] == row["method"] else f"{row['run']} [{row['phase']}]"
+
+
+# ------------------------------------------------------------------------- rendering
+
+
+def _num(v: float, digits: int = 1) -> str:
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
+
+
+def _ci(m: float, lo: float, hi: float, digits: int = 1) -> str:
+    if math.isnan(lo) or math.isnan(hi):
+        return _num(m, digits)
+    return f"{_num(m, digits)} [{_num(lo, digits)}, {_num(hi, digits)}]"
+
+
+def display_rows(rows: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
+    """Human-readable header and cells (CIs as 'mean [lo, hi]')."""
+    header = ["run", "method", "seeds", "steps/seed", "eval map", "final mean [95% CI]",
+              "IQM [95% CI]", "max", "best seed", "obey " + "/".join(MODULE_NAMES),
+              "episodes"]  # fmt: skip
+    cells = []
+    for _, r in rows.iterrows():
+        label = r["run"] if r["phase"] == r["method"] else f"{r['run']} [{r['phase']}]"
+        cells.append(
+            [
+                label,
+                r["method"],
+                str(r["seeds"]),
+                f"{r['steps']:,}",
+                r["eval_map"],
+                _ci(r["final_mean"], r["final_lo"], r["final_hi"]),
+                _ci(r["iqm"], r["iqm_lo"], r["iqm_hi"]),
+                _num(r["max"]),
+                str(r["best_seed"]),
+                "/".join(_num(r[c], 2) for c in OBEY),
+                f"{r['episodes']:,}",
+            ]
+        )
+    return header, cells
+
+
+def display_pairs(pairs: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
+    header = ["X", "Y", "P(X > Y) [95% CI]"]
+    cells = [[p["x"], p["y"], _ci(p["poi"], p["lo"], p["hi"], 2)] for _, p in pairs.iterrows()]
+    return header, cells
+
+
+def render_tables(rows: pd.DataFrame, pairs: pd.DataFrame) -> list[Table]:
+    header, cells = display_rows(rows)
+    t = Table(title="qd summary: final evaluation (seed = unit)")
+    for i, h in enumerate(header):
+        t.add_column(h, justify="left" if i < 2 or h == "eval map" else "right")
+    for c in cells:
+        t.add_row(*map(Text, c))  # Text, not markup: "run [module]" is not a style tag
+    out = [t]
+    if len(pairs):
+        header, cells = display_pairs(pairs)
+        p = Table(title="Probability of improvement on final evaluation scores")
+        for h in header:
+            p.add_column(h)
+        for c in cells:
+            p.add_row(*map(Text, c))
+        out.append(p)
+    return out
+
+
+def render_csv(rows: pd.DataFrame, pairs: pd.DataFrame) -> str:
+    """Machine-readable: the rows table, then (if any) a blank line and the pairs table."""
+    text = rows.to_csv(index=False)
+    if len(pairs):
+        text += "\n" + pairs.to_csv(index=False)
+    return text
+
+
+def _markdown(header: list[str], cells: list[list[str]]) -> str:
+    def line(values):
+        return "| " + " | ".join(v.replace("|", "\\|") for v in values) + " |"
+
+    return "\n".join([line(header), line(["---"] * len(header)), *map(line, cells)]) + "\n"
+
+
+def render_markdown(rows: pd.DataFrame, pairs: pd.DataFrame) -> str:
+    text = _markdown(*display_rows(rows))
+    if len(pairs):
+        text += "\n" + _markdown(*display_pairs(pairs))
+    return text

@@ -1,0 +1,165 @@
+"""Tests of qdcli.summary and `qd summary` on synthetic runs with hand-checkable numbers."""
+
+from __future__ import annotations
+
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import tomli_w
+import typer
+from rich.console import Console
+from typer.testing import CliRunner
+
+from qdcli import summary
+from qdcli.cli import _QdGroup
+from qdcli.cli_plot import register
+from qdcli.config import MODULE_NAMES
+from qdcli.errors import QdError
+from qdcli.logs import EPISODES, EVALS, log_path, write_log
+
+T_975_2 = 4.302652729911275  # scipy.stats.t.ppf(0.975, 2)
+
+
+def make_run(root: Path, name: str, method: str, finals, *, steps=2000, phases=None) -> Path:
+    """Seeds 0..n-1; seed k's evaluations score 0 then finals[k] (2 episodes each).
+
+    Episodes: 100 steps each up to `steps`; obey_shooting is 0.2 in the last 10% of
+    training and 0.9 before; other obey rates 0.5. phases: pretrain module names.
+    """
+    run_dir = root / name
+    run_dir.mkdir(parents=True)
+    meta = {"run": {"name": name, "method": method, "seeds": list(range(len(finals)))}}
+    (run_dir / "run.toml").write_text(tomli_w.dumps(meta))
+    for seed, final in enumerate(finals):
+        eps, evs = [], []
+        for phase in phases or [method]:
+            for i, start in enumerate(range(0, steps, 100)):
+                end = start + 100
+                obey = {f"obey_{m}": 0.5 for m in MODULE_NAMES}
+                obey["obey_shooting"] = 0.2 if end > 0.9 * steps else 0.9
+                eps.append(dict(run=name, method=method, seed=seed, phase=phase, episode=i,
+                                map="deathmatch_practice", step_start=start, step_end=end,
+                                steps=100, score=1.0, **obey))  # fmt: skip
+            for idx, score in enumerate([0.0, final] if method != "evaluate" else [final]):
+                for e in range(2):
+                    evs.append(dict(run=name, method=method, seed=seed, phase=phase,
+                                    eval_index=idx, train_step=idx * steps, eval_episode=e,
+                                    map="validation", score=float(score)))  # fmt: skip
+        if method != "evaluate":
+            write_log(log_path(run_dir, seed, EPISODES), eps, EPISODES)
+        write_log(log_path(run_dir, seed, EVALS), evs, EVALS)
+    return run_dir
+
+
+def test_final_scores_and_obey_rates_by_hand(tmp_path):
+    run = make_run(tmp_path, "a", "train", [100, 200, 300])
+    rows, pairs = summary.summarize([run], ci="t", n_boot=200)
+    assert len(pairs) == 0
+    (r,) = rows.to_dict("records")
+    assert (r["run"], r["method"], r["seeds"], r["steps"], r["episodes"]) == (
+        "a",
+        "train",
+        3,
+        2000,
+        60,
+    )
+    assert r["final_mean"] == pytest.approx(200.0)
+    half = T_975_2 * 100.0 / math.sqrt(3)
+    assert (r["final_lo"], r["final_hi"]) == pytest.approx((200 - half, 200 + half))
+    assert r["iqm"] == pytest.approx(200.0)  # 3 seeds: floor(3/4) = 0 cut from each end
+    assert r["iqm_lo"] >= 100 and r["iqm_hi"] <= 300
+    assert (r["max"], r["best_seed"]) == (300.0, 2)
+    assert r["obey_shooting"] == pytest.approx(0.2)  # only the last 10% of training
+    assert r["obey_ammo"] == pytest.approx(0.5)
+
+
+def test_pairs_evaluate_and_pretrain_rows(tmp_path):
+    a = make_run(tmp_path, "a", "rotate", [100, 200, 300])
+    b = make_run(tmp_path, "b", "train", [10, 20, 30])
+    ev = make_run(tmp_path, "pre-only", "evaluate", [50, 70])
+    pre = make_run(tmp_path, "pre", "pretrain", [1, 2], steps=1000, phases=["ammo", "shooting"])
+    rows, pairs = summary.summarize([a, b, ev, pre], n_boot=200, seed=1)
+    assert list(rows["run"]) == ["a", "b", "pre-only", "pre", "pre"]
+    assert list(rows["phase"]) == ["rotate", "train", "evaluate", "ammo", "shooting"]
+    e = rows[rows["run"] == "pre-only"].iloc[0]
+    assert e["final_mean"] == pytest.approx(60.0) and e["steps"] == 0 and e["episodes"] == 0
+    assert np.isnan(e["obey_shooting"])
+    assert list(rows.loc[rows["run"] == "pre", "steps"]) == [1000, 1000]  # per module
+    poi = pairs.set_index(["x", "y"])
+    assert poi.loc[("a", "b"), "poi"] == 1.0  # every seed of a beats every seed of b
+    assert poi.loc[("b", "pre-only"), "poi"] == 0.0
+    assert poi.loc[("pre [ammo]", "pre [shooting]"), "poi"] == 0.5  # same scores: ties
+    assert len(pairs) == 10  # all 5 rows are evaluated on "validation" here
+    assert ((pairs["lo"] <= pairs["poi"]) & (pairs["poi"] <= pairs["hi"])).all()
+    console = Console(record=True, width=250)
+    for table in summary.render_tables(rows, pairs):
+        console.print(table)
+    text = console.export_text()
+    assert "pre [ammo]" in text and "pre [shooting]" in text  # not eaten as rich markup
+    # Reproducible, and a row's numbers do not depend on the other runs given.
+    again, _ = summary.summarize([a], n_boot=200, seed=1)
+    assert again.iloc[0]["final_lo"] == rows.iloc[0]["final_lo"]
+
+
+def test_renderers(tmp_path):
+    a = make_run(tmp_path, "a", "train", [100, 200, 300])
+    b = make_run(tmp_path, "b", "train", [10, 20, 30])
+    rows, pairs = summary.summarize([a, b], ci="t", n_boot=100)
+    csv = summary.render_csv(rows, pairs)
+    main, pair_csv = csv.split("\n\n")
+    parsed = pd.read_csv(io.StringIO(main))
+    assert list(parsed["final_mean"]) == pytest.approx([200.0, 20.0])
+    assert pd.read_csv(io.StringIO(pair_csv))["poi"].tolist() == [1.0]
+    md = summary.render_markdown(rows, pairs)
+    lines = md.splitlines()
+    assert lines[0].startswith("| run | method | seeds |") and lines[1].startswith("| --- |")
+    assert "200.0 [" in md and "| a | b | 1.00 [1.00, 1.00] |" in md
+    tables = summary.render_tables(rows, pairs)
+    assert len(tables) == 2 and tables[0].row_count == 2 and tables[1].row_count == 1
+
+
+def test_summary_errors(tmp_path):
+    with pytest.raises(QdError, match="no run directories"):
+        summary.summarize([])
+    with pytest.raises(QdError, match="--ci"):
+        summary.summarize([make_run(tmp_path, "a", "train", [1, 2])], ci="z")
+
+
+@pytest.fixture
+def cli():
+    app = typer.Typer(cls=_QdGroup)
+    register(app)
+    return lambda *args: CliRunner().invoke(app, [str(a) for a in args])
+
+
+def test_cli_summary_formats(tmp_path, cli):
+    a = make_run(tmp_path, "a", "train", [100, 200, 300])
+    b = make_run(tmp_path, "b", "train", [10, 20, 30])
+    res = cli("summary", a, b, "--format", "csv")
+    assert res.exit_code == 0, res.output
+    assert pd.read_csv(io.StringIO(res.output.split("\n\n")[0]))["seeds"].tolist() == [3, 3]
+    res = cli("summary", a, "--format", "markdown")
+    assert res.exit_code == 0 and res.output.startswith("| run |")
+    res = cli("summary", a, b)
+    assert res.exit_code == 0 and "Probability of improvement" in res.output
+    assert "200.0" in res.output
+
+
+def test_cli_summary_errors_are_one_line(tmp_path, cli):
+    def one_line(res):
+        assert res.exit_code == 2, res.output
+        lines = [ln for ln in res.output.splitlines() if ln.strip()]
+        assert len(lines) == 1 and lines[0].startswith("qd: error: "), res.output
+        return lines[0]
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert "no evals logs" in one_line(cli("summary", empty))
+    bad = make_run(tmp_path, "bad", "train", [1, 2])
+    log_path(bad, 0, EVALS).write_bytes(b"\x00garbage, not parquet")
+    assert "corrupt Parquet" in one_line(cli("summary", bad))
+    assert "--format" in one_line(cli("summary", bad, "--format", "xml"))
