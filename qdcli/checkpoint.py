@@ -10,14 +10,14 @@ from __future__ import annotations
 import pickle
 from pathlib import Path
 
+from qdcli.atomic import write_bytes
 from qdcli.errors import QdError
-from qdcli.logs import atomic_write_bytes
 
 FORMAT = "qd-checkpoint/1"
 
 
 def save_checkpoint(path: Path, state: dict) -> None:
-    atomic_write_bytes(path, pickle.dumps({"format": FORMAT, **state}, protocol=5))
+    write_bytes(path, pickle.dumps({"format": FORMAT, **state}, protocol=5))
 
 
 def load_checkpoint(path: Path) -> dict | None:

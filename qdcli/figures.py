@@ -36,9 +36,10 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from qdcli import plots, stats
+from qdcli.atomic import write_bytes
 from qdcli.config import MODULE_NAMES
 from qdcli.errors import QdError
-from qdcli.logs import EPISODES, EVALS, atomic_write_bytes, read_run, run_files
+from qdcli.logs import EPISODES, EVALS, read_run, run_files
 from qdcli.runs import read_run_toml
 
 FORMATS = ("png", "svg", "pdf")
@@ -630,7 +631,7 @@ def write_drawn(drawn: Sequence[Drawn], out: Path, formats: Sequence[str]) -> li
             (".csv", d.data.to_csv(index=False).encode()),
         ):
             target = out / f"{d.stem}{suffix}"
-            atomic_write_bytes(target, payload)
+            write_bytes(target, payload)
             target.chmod(0o644)
             written.append(target)
     return written

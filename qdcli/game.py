@@ -172,6 +172,10 @@ class GameSession:
         self._step += 1
         return self._observe()
 
+    def episode_tic(self) -> int:
+        """Tics played in the current episode (the engine's episode time)."""
+        return int(self.game.get_episode_time())
+
     def _observe(self) -> Observation:
         g = self.game
         if g.is_episode_finished():

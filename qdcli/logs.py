@@ -18,8 +18,6 @@ leaves a half-written log.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -27,6 +25,7 @@ import pyarrow as pa
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
+from qdcli.atomic import write_bytes
 from qdcli.config import MODULE_NAMES
 from qdcli.errors import QdError
 
@@ -97,22 +96,6 @@ def log_path(run_dir: Path, seed: int, table: str) -> Path:
     return seed_dir(run_dir, seed) / f"{table}.parquet"
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write `data` to `path` via a temporary file in the same folder and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def rows_to_table(rows: Sequence[dict], table: str) -> pa.Table:
     """Tidy rows (dicts keyed by column) -> a pyarrow Table with the fixed schema.
 
@@ -138,7 +121,7 @@ def write_log(path: Path, rows: Sequence[dict], table: str) -> None:
     """Write all rows of one seed's table at once (atomically)."""
     sink = pa.BufferOutputStream()
     pq.write_table(rows_to_table(rows, table), sink, compression="zstd")
-    atomic_write_bytes(path, sink.getvalue().to_pybytes())
+    write_bytes(path, sink.getvalue().to_pybytes())
 
 
 def read_log(path: Path) -> list[dict]:

@@ -8,12 +8,11 @@ deterministic, so the committed WADs can be compared byte for byte with a rebuil
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections import Counter
 from pathlib import Path
 
 from qdcli import decorate
+from qdcli.atomic import write_bytes
 from qdcli.config import MAP_NAMES
 from qdcli.decorate import DOOMEDNUM, START_TID
 from qdcli.errors import QdError
@@ -126,25 +125,12 @@ def build_map(name: str) -> bytes:
     return build_source(load(name))
 
 
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write via a temp file in the same folder + rename, so readers never see half a WAD."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def build_all(out_dir: str | Path = MAP_SOURCES_DIR, names=MAP_NAMES) -> list[Path]:
     """Build every map into out_dir/<name>.wad; returns the paths written."""
     out = []
     for name in names:
         path = Path(out_dir) / f"{name}.wad"
-        write_atomic(path, build_map(name))
+        write_bytes(path, build_map(name))
         out.append(path)
     return out
 

@@ -10,9 +10,9 @@ Inputs are the (points,) arrays that `qdcli.stats` returns (NaN = no data there)
 
 from __future__ import annotations
 
+import io
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -21,6 +21,7 @@ from matplotlib import colors as mcolors
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from qdcli.atomic import write_bytes
 from qdcli.errors import QdError
 
 STEP_LABEL = "training step"
@@ -393,14 +394,8 @@ def save(
     written = []
     for fmt in formats:
         target = stem.with_name(f"{stem.name}.{fmt}")
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=stem.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                fig.savefig(fh, format=fmt, dpi=150)
-            os.chmod(tmp, 0o644)  # mkstemp makes it owner-only; a figure is for sharing
-            os.replace(tmp, target)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        buf = io.BytesIO()
+        fig.savefig(buf, format=fmt, dpi=150)
+        write_bytes(target, buf.getvalue())
         written.append(target)
     return written

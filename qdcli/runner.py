@@ -25,12 +25,13 @@ import numpy as np
 
 from qdcli import schedules
 from qdcli.agent import QDecompositionAgent, transfer_weights
+from qdcli.atomic import write_bytes
 from qdcli.checkpoint import load_checkpoint, save_checkpoint
 from qdcli.config import MODULE_NAMES, Config, DistanceGrid, MapConfig, Schedule
 from qdcli.errors import EngineCrash, QdError
-from qdcli.game import GameSession, RaySpec, episode_seed
+from qdcli.game import GameSession, RaySpec, episode_seed, resolve_wad
 from qdcli.logs import EPISODES, EVALS, log_path, read_log, seed_dir, write_log
-from qdcli.modules import Module, build_modules, step_events
+from qdcli.modules import Module, StepEvents, build_modules, step_events
 from qdcli.weights import ModuleWeights, check_compatible, load_weights, module_fingerprint
 from qdcli.weights import save_weights as write_weights_file
 
@@ -114,14 +115,38 @@ def map_for_episode(phase: Phase, episode_in_phase: int) -> str:
     return phase.maps[(episode_in_phase // phase.episodes_per_map) % len(phase.maps)]
 
 
-def score_of(map_cfg: MapConfig, totals: dict[str, float]) -> float:
-    rule = map_cfg.score
-    return (
-        rule.items * totals["items"]
-        + rule.kills * totals["kills"]
-        + rule.shots * totals["shots"]
-        + rule.exploration * totals["exploration"]
-    )
+@dataclass
+class EpisodeTally:
+    """What an episode has added up so far: the inputs of every map's score rule."""
+
+    health: int = 0  # pickups by kind
+    armor: int = 0
+    ammo: int = 0
+    kills: int = 0
+    shots: int = 0
+    exploration: float = 0.0  # the exploration reward without the living penalty
+
+    def add(self, ev: StepEvents, explorer: Module | None) -> None:
+        self.health += ev.pickups_health
+        self.armor += ev.pickups_armor
+        self.ammo += ev.pickups_ammo
+        self.kills += ev.kills
+        self.shots += ev.shots
+        if explorer is not None:
+            self.exploration += explorer.exploration_progress
+
+    def score(self, map_cfg: MapConfig) -> float:
+        rule = map_cfg.score
+        return (
+            rule.items * (self.health + self.armor + self.ammo)
+            + rule.kills * self.kills
+            + rule.shots * self.shots
+            + rule.exploration * self.exploration
+        )
+
+
+def _explorer(modules: list[Module]) -> Module | None:
+    return next((m for m in modules if m.name == "exploration"), None)
 
 
 class _Seed:
@@ -309,26 +334,18 @@ class _Seed:
         a = agent.begin_episode([m.features(obs) for m in modules], eps0)
         n = len(modules)
         module_reward = np.zeros(n)
-        totals = {"items": 0.0, "kills": 0.0, "shots": 0.0, "exploration": 0.0}
-        pickups = [0, 0, 0]
+        tally = EpisodeTally()
         evaluated = False
         end_reason = "budget"
         rewards = np.zeros(n)
-        explorer = next((m for m in modules if m.name == "exploration"), None)
+        explorer = _explorer(modules)
         while True:
             obs2 = session.step(a)
             ev = step_events(obs, obs2, a, self.attack)
             for j, m in enumerate(modules):
                 rewards[j] = m.reward(obs, obs2, ev)
             module_reward += rewards
-            pickups[0] += ev.pickups_health
-            pickups[1] += ev.pickups_armor
-            pickups[2] += ev.pickups_ammo
-            totals["items"] += ev.pickups_health + ev.pickups_armor + ev.pickups_ammo
-            totals["kills"] += ev.kills
-            totals["shots"] += ev.shots
-            if explorer is not None:
-                totals["exploration"] += explorer.exploration_progress
+            tally.add(ev, explorer)
             st.phase_step += 1
             st.total_step += 1
             alpha = schedules.value(phase.alpha, st.phase_step - 1)
@@ -357,13 +374,13 @@ class _Seed:
             "step_start": step_start,
             "step_end": st.phase_step,
             "steps": st.phase_step - step_start,
-            "score": score_of(map_cfg, totals),
+            "score": tally.score(map_cfg),
             "reward": float(module_reward.sum()),
-            "kills": int(totals["kills"]),
-            "shots": int(totals["shots"]),
-            "pickups_health": pickups[0],
-            "pickups_armor": pickups[1],
-            "pickups_ammo": pickups[2],
+            "kills": tally.kills,
+            "shots": tally.shots,
+            "pickups_health": tally.health,
+            "pickups_armor": tally.armor,
+            "pickups_ammo": tally.ammo,
             "epsilon": eps0,
             "alpha": alpha0,
             "end_reason": end_reason,
@@ -464,35 +481,74 @@ def play_episode(
     rng: np.random.Generator,
     record: Path | None = None,
 ) -> dict:
-    """One frozen-weights episode; returns the evaluation columns of its log row."""
+    """One frozen-weights episode; returns the evaluation columns of its log row.
+
+    record: a `.lmp` path: the engine records a demo there and a step trace is written
+    beside it (`<stem>.trace.csv`, see `write_trace`) for `qd replay`'s overlay.
+    """
     t0 = time.perf_counter()
     obs = session.new_episode(seed, record=record)
     for m in modules:
         m.reset(obs)
-    totals = {"items": 0.0, "kills": 0.0, "shots": 0.0, "exploration": 0.0}
-    explorer = next((m for m in modules if m.name == "exploration"), None)
+    tally = EpisodeTally()
+    explorer = _explorer(modules)
+    trace: list[tuple] = []
     steps = 0
     while not obs.done:
-        a = agent.act([m.features(obs) for m in modules], epsilon, rng=rng)
+        features = [m.features(obs) for m in modules]
+        a = agent.act(features, epsilon, rng=rng)
         obs2 = session.step(a)
         ev = step_events(obs, obs2, a, attack)
         for m in modules:  # rewards keep module state (the exploration circle) current
             m.reward(obs, obs2, ev)
-        totals["items"] += ev.pickups_health + ev.pickups_armor + ev.pickups_ammo
-        totals["kills"] += ev.kills
-        totals["shots"] += ev.shots
-        if explorer is not None:
-            totals["exploration"] += explorer.exploration_progress
+        tally.add(ev, explorer)
+        if record is not None:
+            trace.append(
+                (
+                    steps,
+                    session.episode_tic(),
+                    a,
+                    _top_module(agent, features, a),
+                    tally.score(session.map),
+                )
+            )
         obs = obs2
         steps += 1
+    if record is not None:
+        write_trace(record.with_suffix(".trace.csv"), session, seed, trace)
     return {
         "map": session.map.name,
-        "score": score_of(session.map, totals),
-        "kills": int(totals["kills"]),
+        "score": tally.score(session.map),
+        "kills": tally.kills,
         "steps": steps,
         "end_reason": obs.end_reason,
         "wall_s": time.perf_counter() - t0,
     }
+
+
+def _top_module(agent: QDecompositionAgent, features, action: int) -> str:
+    """The module that wanted `action` most: the largest advantage Q_j(s,a) - mean_a' Q_j
+    among modules that see something (have an active feature)."""
+    q = agent.module_q(features)
+    advantage = q[:, action] - q.mean(axis=1)
+    best, name = -np.inf, ""
+    for j, f in enumerate(features):
+        if len(f) and advantage[j] > best:
+            best, name = advantage[j], agent.module_names[j]
+    return name
+
+
+def write_trace(path: Path, session: GameSession, seed: int, rows: list[tuple]) -> None:
+    """The step trace of a recorded episode: a `#` header naming the map, then CSV rows
+    step, tic, action, action_name, top_module, score."""
+    actions = session.game_cfg.actions
+    lines = [
+        f"# map={session.map.name} wad={resolve_wad(session.map)} lump={session.map.lump} "
+        f"frameskip={session.frameskip} seed={seed}",
+        "step,tic,action,action_name,top_module,score",
+    ]
+    lines += [f"{s},{t},{a},{actions[a]},{m},{sc:g}" for s, t, a, m, sc in rows]
+    write_bytes(path, ("\n".join(lines) + "\n").encode())
 
 
 def load_init_weights(path: Path, cfg: Config, modules: list[Module]) -> list[np.ndarray]:

@@ -17,9 +17,10 @@ from dataclasses import dataclass, replace
 from importlib import metadata
 from pathlib import Path
 
+from qdcli.atomic import write_bytes
 from qdcli.config import MODULE_NAMES, Config, MapConfig, ScoreRule, dump_config
 from qdcli.errors import QdError
-from qdcli.logs import atomic_write_bytes, seed_dir
+from qdcli.logs import seed_dir
 from qdcli.runner import Phase, SeedTask
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -196,7 +197,7 @@ def prepare_run_dir(plan: RunPlan, cfg: Config, *, resume: bool, argv: list[str]
     import tomli_w
 
     text = tomli_w.dumps({"run": run}) + "\n[config]\n" + _indent_config(dump_config(cfg))
-    atomic_write_bytes(path, text.encode())
+    write_bytes(path, text.encode())
 
 
 def read_run_toml(run_dir: Path) -> dict:

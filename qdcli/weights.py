@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from qdcli.atomic import write_bytes
 from qdcli.config import ModuleConfig
 from qdcli.errors import QdError
-from qdcli.logs import atomic_write_bytes
 
 FORMAT = "qd-weights/1"
 
@@ -64,7 +64,7 @@ def save_weights(path: Path, actions: tuple[str, ...], modules: list[ModuleWeigh
     arrays = {f"w_{m.name}": np.asarray(m.weights, dtype=np.float64) for m in modules}
     buf = io.BytesIO()
     np.savez(buf, header=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8), **arrays)
-    atomic_write_bytes(path, buf.getvalue())
+    write_bytes(path, buf.getvalue())
 
 
 def load_weights(path: Path) -> WeightsFile:

@@ -122,8 +122,8 @@ def test_health_drain_kills_an_idle_player(map_game):
     game.new_episode()
     h0 = game.get_state().game_variables[V["HEALTH"]]
     game.make_action(NOOP, 60)
-    assert h0 - game.get_state().game_variables[V["HEALTH"]] == 10  # 1 per 6 tics
-    for _ in range(60):
+    assert h0 - game.get_state().game_variables[V["HEALTH"]] == 5  # 1 per 12 tics
+    for _ in range(130):
         if game.is_episode_finished():
             break
         game.make_action(NOOP, 10)
