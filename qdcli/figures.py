@@ -47,7 +47,7 @@ STEP_LABEL = "learning steps"
 ROTATION_METHODS = ("rotate", "finetune_rotate")
 FINETUNE_METHODS = ("finetune", "finetune_rotate")
 CURVE_COLUMNS = ("step", "mean", "lo", "hi", "min", "max", "seeds")
-_EPISODE_COLUMNS = ["seed", "phase", "map", "step_end", "score"]
+_EPISODE_COLUMNS = ["seed", "phase", "map", "step_end", "score", "end_reason"]
 _EVAL_COLUMNS = ["seed", "phase", "map", "eval_index", "train_step", "score"]
 
 
@@ -127,9 +127,13 @@ def load_run(path: Path) -> Run:
 
 
 def read_episodes(run: Run) -> pd.DataFrame:
+    """A run's complete training episodes. An episode cut short by the end of the step
+    budget (end_reason "budget") is left out: its partial score is not an episode's."""
     df = read_run(run.path, EPISODES, _EPISODE_COLUMNS)
     if df.empty:
         raise QdError(f"{run.path}: episode logs hold no rows")
+    if "end_reason" in df:
+        df = df[df["end_reason"] != "budget"].reset_index(drop=True)
     return df
 
 
