@@ -16,6 +16,22 @@ def _current_umask() -> int:
 _UMASK = _current_umask()
 
 
+def temp_beside(path: str | os.PathLike) -> Path:
+    """A fresh temporary path in `path`'s folder with its suffix, for writers that need
+    a file name (an encoder choosing the format by suffix); `publish` it when done."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    os.close(fd)
+    return Path(name)
+
+
+def publish(tmp: str | os.PathLike, path: str | os.PathLike) -> None:
+    """Give a finished temporary file the usual mode and rename it into place."""
+    os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600
+    os.replace(tmp, path)
+
+
 def write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write `data` to `path` via a temporary file in the same folder and a rename."""
     path = Path(path)
@@ -26,8 +42,7 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the usual file mode
-        os.replace(tmp, path)
+        publish(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

@@ -16,6 +16,7 @@ from qdcli.cli_config import config_app
 from qdcli.cli_maps import maps_app
 from qdcli.cli_plot import register as register_plot
 from qdcli.cli_train import register as register_training
+from qdcli.cli_video import register as register_video
 from qdcli.errors import QdError
 
 
@@ -41,6 +42,7 @@ app.add_typer(maps_app, name="maps")
 app.add_typer(config_app, name="config")
 register_training(app)
 register_plot(app)
+register_video(app)
 
 
 @app.command()

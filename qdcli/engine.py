@@ -209,3 +209,45 @@ def check_map(wad: str | Path, lump: str = "MAP01", *, timeout_s: float = 60) ->
             raise QdError(f"{wad}: engine refused the map: {reason}")
     stamp.parent.mkdir(parents=True, exist_ok=True)
     stamp.write_text(f"{wad} {lump}\n")
+
+
+def create_replay_game(
+    wad: str | Path,
+    lump: str = "MAP01",
+    *,
+    resolution: str = "RES_320X240",
+    hud: bool = True,
+) -> vizdoom.DoomGame:
+    """Create and init() a headless engine that replays demos of `wad`'s map `lump`.
+
+    Screens are RGB24 (H, W, 3) at `resolution` (a vizdoom.ScreenResolution name;
+    rendering does not change the simulation, so any resolution replays any demo).
+    hud: draw the status bar (health, shells, armor), useful in a video. No buttons
+    or game variables: a replay only reads the demo's inputs (ENGINE.md "Recording").
+    """
+    wad = Path(wad)
+    if not wad.is_file():
+        raise QdError(f"{wad}: map WAD not found")
+    try:
+        res = getattr(vizdoom.ScreenResolution, resolution)
+    except AttributeError as err:
+        raise QdError(f"unknown engine setting: {err}") from None
+    game = vizdoom.DoomGame()
+    game.set_doom_config_path(str(cache_dir() / "_vizdoom.ini"))
+    game.set_doom_game_path(str(freedoom_wad()))
+    game.set_doom_scenario_path(str(wad))
+    game.set_doom_map(lump.lower())
+    game.set_screen_resolution(res)
+    game.set_screen_format(vizdoom.ScreenFormat.RGB24)
+    game.set_window_visible(False)
+    game.set_render_hud(hud)
+    game.set_render_crosshair(False)
+    game.set_render_weapon(True)
+    game.set_render_decals(False)
+    game.set_render_particles(False)
+    game.set_render_messages(False)
+    game.set_render_corpses(True)
+    game.set_sound_enabled(False)
+    game.set_mode(vizdoom.Mode.PLAYER)
+    game.init()
+    return game

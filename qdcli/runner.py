@@ -25,13 +25,13 @@ import numpy as np
 
 from qdcli import schedules
 from qdcli.agent import QDecompositionAgent, transfer_weights
-from qdcli.atomic import write_bytes
 from qdcli.checkpoint import load_checkpoint, save_checkpoint
 from qdcli.config import MODULE_NAMES, Config, DistanceGrid, MapConfig, Schedule
 from qdcli.errors import EngineCrash, QdError
 from qdcli.game import GameSession, RaySpec, episode_seed, resolve_wad
 from qdcli.logs import EPISODES, EVALS, log_path, read_log, seed_dir, write_log
 from qdcli.modules import Module, StepEvents, build_modules, step_events
+from qdcli.trace import TraceRow, default_trace_path, write_trace
 from qdcli.weights import ModuleWeights, check_compatible, load_weights, module_fingerprint
 from qdcli.weights import save_weights as write_weights_file
 
@@ -492,7 +492,8 @@ def play_episode(
         m.reset(obs)
     tally = EpisodeTally()
     explorer = _explorer(modules)
-    trace: list[tuple] = []
+    trace: list[TraceRow] = []
+    actions = session.game_cfg.actions
     steps = 0
     while not obs.done:
         features = [m.features(obs) for m in modules]
@@ -503,19 +504,20 @@ def play_episode(
             m.reward(obs, obs2, ev)
         tally.add(ev, explorer)
         if record is not None:
-            trace.append(
-                (
-                    steps,
-                    session.episode_tic(),
-                    a,
-                    _top_module(agent, features, a),
-                    tally.score(session.map),
-                )
-            )
+            top = _top_module(agent, features, a)
+            score = tally.score(session.map)
+            trace.append(TraceRow(steps, session.episode_tic(), a, actions[a], top, score))
         obs = obs2
         steps += 1
     if record is not None:
-        write_trace(record.with_suffix(".trace.csv"), session, seed, trace)
+        meta = {
+            "map": session.map.name,
+            "wad": resolve_wad(session.map),
+            "lump": session.map.lump,
+            "frameskip": session.frameskip,
+            "seed": seed,
+        }
+        write_trace(default_trace_path(record), meta, trace)
     return {
         "map": session.map.name,
         "score": tally.score(session.map),
@@ -536,19 +538,6 @@ def _top_module(agent: QDecompositionAgent, features, action: int) -> str:
         if len(f) and advantage[j] > best:
             best, name = advantage[j], agent.module_names[j]
     return name
-
-
-def write_trace(path: Path, session: GameSession, seed: int, rows: list[tuple]) -> None:
-    """The step trace of a recorded episode: a `#` header naming the map, then CSV rows
-    step, tic, action, action_name, top_module, score."""
-    actions = session.game_cfg.actions
-    lines = [
-        f"# map={session.map.name} wad={resolve_wad(session.map)} lump={session.map.lump} "
-        f"frameskip={session.frameskip} seed={seed}",
-        "step,tic,action,action_name,top_module,score",
-    ]
-    lines += [f"{s},{t},{a},{actions[a]},{m},{sc:g}" for s, t, a, m, sc in rows]
-    write_bytes(path, ("\n".join(lines) + "\n").encode())
 
 
 def load_init_weights(path: Path, cfg: Config, modules: list[Module]) -> list[np.ndarray]:
