@@ -101,6 +101,9 @@ class GameSession:
         wad = resolve_wad(self.map)
         if not wad.is_file():
             raise QdError(f"map {self.map.name!r}: no such WAD {wad}")
+        # A broken DECORATE segfaults the engine inside init(): try it in a child
+        # process first (cached per WAD content, so this is free after the first time).
+        engine.check_map(wad, self.map.lump)
         try:
             self._game = engine.create_game(
                 wad,

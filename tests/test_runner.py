@@ -205,3 +205,38 @@ def test_finetune_starts_from_the_pretrained_weights(tmp_path):
                    "--results", tmp_path, "--name", "too-many")
     assert code == 2 and "has no finished seed 2" in out
     assert not (tmp_path / "too-many").exists()
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if int((entry / "stat").read_text().split()[3]) == pid:
+                    out.append(int(entry.name))
+            except (OSError, IndexError):
+                pass
+    return out
+
+
+def test_an_engine_crash_restarts_the_game_from_the_last_checkpoint(tmp_path):
+    args = ["train", "--config", QUICK, "--results", str(tmp_path), "--seeds", "1",
+            "--steps", "5000", "--eval-every", "0", "--eval-episodes", "1",
+            "--checkpoint-every", "500", "--workers", "1"]
+    reference = train(tmp_path, "ref", *args[5:])
+    proc = subprocess.Popen([sys.executable, "-m", "qdcli", *args, "--name", "crash"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    ckpt = tmp_path / "crash" / "seed=0" / "checkpoint.pkl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and _checkpoint_step(ckpt) < 1000:
+        time.sleep(0.05)
+    # The engine is a child process of the (single, inline) worker: kill it as a crash.
+    engines = [c for c in _children(proc.pid)
+               if Path(f"/proc/{c}/comm").read_text().strip() == "vizdoom"]
+    assert engines, "no engine process found"
+    os.kill(engines[0], signal.SIGKILL)
+    _, err = proc.communicate(timeout=180)
+    assert proc.returncode == 0, err
+    events = (tmp_path / "crash" / "seed=0" / "events.log").read_text()
+    assert "engine crash" in events and "restart 1" in events
+    assert_same_run(reference, tmp_path / "crash")
