@@ -53,6 +53,7 @@ class RunDisplay:
         self.interval_s = interval_s
         self._last_print = 0.0
         self._live: Live | None = None
+        self._t0 = time.monotonic()
 
     def __enter__(self) -> RunDisplay:
         if not self.plain:
@@ -92,15 +93,13 @@ class RunDisplay:
         ):
             t.add_column(col, justify="right")
         done = 0
-        rate = 0.0
         for seed in self.seeds:
             r = self.rows.get(seed)
             if r is None:
                 t.add_row(str(seed), "waiting", "", "", "", "", "", "")
                 continue
             p = r.p
-            done += p.step
-            rate += 0 if p.done else r.rate()
+            done += p.step - r.step0
             eta = (p.total - p.step) / r.rate() if r.rate() > 0 and not p.done else 0
             t.add_row(
                 str(seed),
@@ -113,7 +112,12 @@ class RunDisplay:
                 _fmt(r.last_eval),
             )
         t.add_section()
-        t.add_row("all", "", f"{done:,}/{self.totals:,}", f"{rate:,.0f}", "", "", "", "")
+        elapsed = time.monotonic() - self._t0
+        rate = done / elapsed if elapsed > 0 else 0.0
+        finished = sum(r.p.step for r in self.rows.values())
+        left = self.totals - finished
+        eta = _fmt_eta(left / rate) if rate > 0 and left > 0 else ""
+        t.add_row("all", "", f"{finished:,}/{self.totals:,}", f"{rate:,.0f}", eta, "", "", "")
         return t
 
     def _print_line(self, force: bool = False) -> None:

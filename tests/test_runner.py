@@ -88,12 +88,31 @@ def test_same_seed_same_results_whatever_the_worker_count(tmp_path):
 
 
 def test_rotation_cycles_maps_and_scores_each_by_its_rule(tmp_path):
-    run = train(tmp_path, "r", "--seeds", "1", "--steps", "2500", "--eval-every", "0",
-                "--eval-episodes", "1", "--workers", "1", method="rotate")
+    run = train(
+        tmp_path,
+        "r",
+        "--seeds",
+        "1",
+        "--steps",
+        "2500",
+        "--eval-every",
+        "0",
+        "--eval-episodes",
+        "1",
+        "--workers",
+        "1",
+        method="rotate",
+    )
     eps, _ = frames(run)
     # quick.toml rotates every episode, in the thesis's order.
-    order = ["health_gathering", "ammo_gathering", "armor_gathering", "shooting_practice",
-             "navigation_practice", "deathmatch_practice"]
+    order = [
+        "health_gathering",
+        "ammo_gathering",
+        "armor_gathering",
+        "shooting_practice",
+        "navigation_practice",
+        "deathmatch_practice",
+    ]
     assert list(eps["map"]) == [order[i % 6] for i in range(len(eps))]
     items = eps[eps["map"].str.endswith("gathering")]
     picked = items.pickups_health + items.pickups_ammo + items.pickups_armor
@@ -103,13 +122,30 @@ def test_rotation_cycles_maps_and_scores_each_by_its_rule(tmp_path):
 
 
 def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
-    args = ["rotate", "--config", QUICK, "--results", str(tmp_path), "--seeds", "1",
-            "--steps", "6000", "--eval-every", "2000", "--eval-episodes", "1",
-            "--checkpoint-every", "500", "--workers", "1"]
+    args = [
+        "rotate",
+        "--config",
+        QUICK,
+        "--results",
+        str(tmp_path),
+        "--seeds",
+        "1",
+        "--steps",
+        "6000",
+        "--eval-every",
+        "2000",
+        "--eval-episodes",
+        "1",
+        "--checkpoint-every",
+        "500",
+        "--workers",
+        "1",
+    ]
     reference = train(tmp_path, "ref", *args[5:], method="rotate")
     cmd = [sys.executable, "-m", "qdcli", *args, "--name", "cut"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
     ckpt = tmp_path / "cut" / "seed=0" / "checkpoint.pkl"
     deadline = time.monotonic() + 120
     # Kill it once it has checkpointed past the first evaluation but is not done.
@@ -137,11 +173,24 @@ def _checkpoint_step(path: Path) -> int:
 
 
 def test_an_existing_run_is_refused_and_left_alone(tmp_path):
-    run = train(tmp_path, "t", "--seeds", "1", "--steps", "300", "--eval-every", "0",
-                "--eval-episodes", "1", "--workers", "1")
+    run = train(
+        tmp_path,
+        "t",
+        "--seeds",
+        "1",
+        "--steps",
+        "300",
+        "--eval-every",
+        "0",
+        "--eval-episodes",
+        "1",
+        "--workers",
+        "1",
+    )
     before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
-    code, out = qd("train", "--config", QUICK, "--results", tmp_path, "--name", "t",
-                   "--steps", "300")
+    code, out = qd(
+        "train", "--config", QUICK, "--results", tmp_path, "--name", "t", "--steps", "300"
+    )
     assert code == 2
     assert "already exists" in out and "Traceback" not in out
     assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
@@ -173,27 +222,76 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
 def test_corrupt_weights_file_is_refused(tmp_path):
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"not a zip file at all")
-    code, out = qd("evaluate", "--config", QUICK, "--weights", bad, "--results",
-                   tmp_path / "res", "--episodes", "1")
+    code, out = qd(
+        "evaluate",
+        "--config",
+        QUICK,
+        "--weights",
+        bad,
+        "--results",
+        tmp_path / "res",
+        "--episodes",
+        "1",
+    )
     assert code == 2 and "corrupt weights file" in out
     assert not (tmp_path / "res").exists()
 
 
 def test_finetune_starts_from_the_pretrained_weights(tmp_path):
-    pre = train(tmp_path, "pre", "--seeds", "2", "--steps", "300", "--eval-every", "0",
-                "--eval-episodes", "1", "--workers", "1", method="pretrain")
+    pre = train(
+        tmp_path,
+        "pre",
+        "--seeds",
+        "2",
+        "--steps",
+        "300",
+        "--eval-every",
+        "0",
+        "--eval-episodes",
+        "1",
+        "--workers",
+        "1",
+        method="pretrain",
+    )
     eps, evs = frames(pre)
     assert list(dict.fromkeys(eps.phase)) == ["ammo", "health", "armor", "shooting", "exploration"]
     weights = load_weights(pre / "seed=0" / "weights.npz")
     assert set(weights.modules) == {"ammo", "health", "armor", "shooting", "exploration"}
     assert all(m.bias for m in weights.modules.values())
 
-    code, out = qd("evaluate", "--config", QUICK, "--weights", pre, "--episodes", "2",
-                   "--results", tmp_path, "--name", "pre-only", "--workers", "1")
+    code, out = qd(
+        "evaluate",
+        "--config",
+        QUICK,
+        "--weights",
+        pre,
+        "--episodes",
+        "2",
+        "--results",
+        tmp_path,
+        "--name",
+        "pre-only",
+        "--workers",
+        "1",
+    )
     assert code == 0, out
-    fine = train(tmp_path, "fine", "--from", str(pre), "--seeds", "2", "--steps", "300",
-                 "--eval-every", "0", "--eval-episodes", "2", "--workers", "1",
-                 method="finetune")
+    fine = train(
+        tmp_path,
+        "fine",
+        "--from",
+        str(pre),
+        "--seeds",
+        "2",
+        "--steps",
+        "300",
+        "--eval-every",
+        "0",
+        "--eval-episodes",
+        "2",
+        "--workers",
+        "1",
+        method="finetune",
+    )
     _, fine_evs = frames(fine)
     start = fine_evs[fine_evs.train_step == 0].sort_values(["seed", "eval_episode"])
     only = read_run(tmp_path / "pre-only", "evals").sort_values(["seed", "eval_episode"])
@@ -201,8 +299,19 @@ def test_finetune_starts_from_the_pretrained_weights(tmp_path):
     assert start.score.tolist() == only.score.tolist()
     assert start.steps.tolist() == only.steps.tolist()
 
-    code, out = qd("finetune", "--config", QUICK, "--from", pre, "--seeds", "3",
-                   "--results", tmp_path, "--name", "too-many")
+    code, out = qd(
+        "finetune",
+        "--config",
+        QUICK,
+        "--from",
+        pre,
+        "--seeds",
+        "3",
+        "--results",
+        tmp_path,
+        "--name",
+        "too-many",
+    )
     assert code == 2 and "has no finished seed 2" in out
     assert not (tmp_path / "too-many").exists()
 
@@ -220,19 +329,40 @@ def _children(pid: int) -> list[int]:
 
 
 def test_an_engine_crash_restarts_the_game_from_the_last_checkpoint(tmp_path):
-    args = ["train", "--config", QUICK, "--results", str(tmp_path), "--seeds", "1",
-            "--steps", "5000", "--eval-every", "0", "--eval-episodes", "1",
-            "--checkpoint-every", "500", "--workers", "1"]
+    args = [
+        "train",
+        "--config",
+        QUICK,
+        "--results",
+        str(tmp_path),
+        "--seeds",
+        "1",
+        "--steps",
+        "5000",
+        "--eval-every",
+        "0",
+        "--eval-episodes",
+        "1",
+        "--checkpoint-every",
+        "500",
+        "--workers",
+        "1",
+    ]
     reference = train(tmp_path, "ref", *args[5:])
-    proc = subprocess.Popen([sys.executable, "-m", "qdcli", *args, "--name", "crash"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "qdcli", *args, "--name", "crash"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     ckpt = tmp_path / "crash" / "seed=0" / "checkpoint.pkl"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and _checkpoint_step(ckpt) < 1000:
         time.sleep(0.05)
     # The engine is a child process of the (single, inline) worker: kill it as a crash.
-    engines = [c for c in _children(proc.pid)
-               if Path(f"/proc/{c}/comm").read_text().strip() == "vizdoom"]
+    engines = [
+        c for c in _children(proc.pid) if Path(f"/proc/{c}/comm").read_text().strip() == "vizdoom"
+    ]
     assert engines, "no engine process found"
     os.kill(engines[0], signal.SIGKILL)
     _, err = proc.communicate(timeout=180)
@@ -240,3 +370,64 @@ def test_an_engine_crash_restarts_the_game_from_the_last_checkpoint(tmp_path):
     events = (tmp_path / "crash" / "seed=0" / "events.log").read_text()
     assert "engine crash" in events and "restart 1" in events
     assert_same_run(reference, tmp_path / "crash")
+
+
+def test_evaluate_plays_any_wad_and_refuses_weights_of_another_grid(tmp_path):
+    pre = train(
+        tmp_path,
+        "pre",
+        "--module",
+        "shooting",
+        "--seeds",
+        "1",
+        "--steps",
+        "300",
+        "--eval-every",
+        "0",
+        "--eval-episodes",
+        "1",
+        "--workers",
+        "1",
+        method="pretrain",
+    )
+    weights = pre / "seed=0" / "weights.npz"
+    # A user's own WAD (here one of ours, by path) is played by the full-task rules.
+    code, out = qd(
+        "evaluate",
+        "--config",
+        QUICK,
+        "--weights",
+        weights,
+        "--map",
+        "maps/shooting_practice.wad",
+        "--episodes",
+        "2",
+        "--results",
+        tmp_path,
+        "--name",
+        "own-wad",
+        "--workers",
+        "1",
+    )
+    assert code == 0, out
+    evs = read_run(tmp_path / "own-wad", "evals")
+    assert set(evs["map"]) == {"shooting_practice"} and len(evs) == 2
+    assert (evs.score == 100 * evs.kills).all()
+    # The same weights under a config whose shooting grid differs: refused, one line.
+    other = tmp_path / "other.toml"
+    other.write_text(f'base = "{Path(QUICK).resolve()}"\n[modules.shooting.grid]\nn_angle = 9\n')
+    code, out = qd(
+        "evaluate",
+        "--config",
+        other,
+        "--weights",
+        weights,
+        "--episodes",
+        "1",
+        "--results",
+        tmp_path,
+        "--name",
+        "bad",
+    )
+    assert code == 2 and "different feature grid" in out
+    assert not (tmp_path / "bad").exists()
