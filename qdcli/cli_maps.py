@@ -28,30 +28,53 @@ def build(
 
 
 @maps_app.command("list")
-def list_maps() -> None:
-    """A table of the maps: size, items, enemies, start spots, rules; then each purpose."""
-    table = Table(title="qd maps")
-    for col in ("map", "size", "items", "enemies", "starts", "player", "drain", "ends"):
-        table.add_column(col, no_wrap=col in ("map", "size"), overflow="fold")
-    purposes = []
+def list_maps(
+    config: Annotated[
+        Path, typer.Option(help="Experiment config with the maps' episode rules.")
+    ] = Path("experiments/thesis.toml"),
+) -> None:
+    """Each map: purpose, size, items and enemies, spawn rule, start, and how episodes end."""
+    from qdcli.config import load_config
+
+    rules = load_config(config).maps
+    console = Console()
     for name in MAP_NAMES:
         s = maps.map_summary(name)
-        items = ", ".join(f"{n} {k}" for k, n in s["items"].items()) or "-"
-        table.add_row(
-            name,
-            f"{s['size'][0]}x{s['size'][1]}",
-            items,
-            f"{s['enemies_at_start']}: {s['spawn']}" if s["enemies_at_start"] else "-",
-            str(s["starts"]),
-            f"{s['health']} hp, {s['shells']} shells",
-            ", ".join(s["drains"]) or "-",
-            s["ends"],
+        table = Table(
+            title=f"[bold]{name}[/bold]",
+            title_justify="left",
+            show_header=False,
+            box=None,
+            padding=(0, 2),
         )
-        purposes.append(f"{name}: {s['purpose']}")
-    console = Console()
-    console.print(table)
-    for line in purposes:
-        console.print(line, highlight=False)
+        table.add_column(style="dim", no_wrap=True)
+        table.add_column(overflow="fold")
+        table.add_row("purpose", s["purpose"])
+        table.add_row(
+            "size",
+            f"{s['size'][0]} x {s['size'][1]} map units, {s['rooms']} "
+            f"room{'s' if s['rooms'] > 1 else ''}",
+        )
+        items = ", ".join(f"{n} {k}" for k, n in s["items"].items())
+        table.add_row("items", f"{s['n_items']}: {items}" if items else "none")
+        table.add_row(
+            "enemies",
+            f"{s['enemies_at_start']} at start, {s['spawn']}" if s["enemies_at_start"] else "none",
+        )
+        table.add_row(
+            "player",
+            f"{s['health']} health, {s['shells']} shells, "
+            f"{s['starts']} start spot{'s' if s['starts'] > 1 else ''}",
+        )
+        table.add_row("drains", ", ".join(s["drains"]) or "none")
+        if name in rules:
+            r = rules[name]
+            table.add_row(
+                "episode ends",
+                f"{', '.join(r.ends_on)}; timeout {r.timeout} tics ({r.timeout / 35:.0f} s)",
+            )
+        console.print(table)
+        console.print()
 
 
 @maps_app.command("show")

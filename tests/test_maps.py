@@ -218,11 +218,14 @@ runner = CliRunner()
 
 
 def test_cli_list_shows_every_map():
-    result = runner.invoke(app, ["maps", "list"])
+    result = runner.invoke(app, ["maps", "list"], env={"COLUMNS": "200"})  # no wrapping
     assert result.exit_code == 0, result.output
     for name in MAP_NAMES:
         assert name in result.output
-    assert "2000x2000" in result.output
+    assert "2000 x 2000 map units" in result.output
+    assert "20: 20 medikit" in result.output  # item counts
+    assert "6 at start, 6 at a time, the next 6 when all are dead" in result.output  # spawn rules
+    assert "death, timeout; timeout 10500 tics" in result.output  # end rules (config)
 
 
 def test_cli_show_writes_a_png(tmp_path):
