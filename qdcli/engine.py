@@ -62,6 +62,38 @@ def freedoom_wad() -> Path:
     return path
 
 
+def _headless_game(
+    wad: str | Path, lump: str, resolution: str, screen_format, *, hud: bool
+) -> vizdoom.DoomGame:
+    """An un-initialised DoomGame on `wad`'s `lump`: hidden window, no sound, the ini in
+    the cache dir, decorations that cost time and carry no information off."""
+    wad = Path(wad)
+    if not wad.is_file():
+        raise QdError(f"{wad}: map WAD not found")
+    try:
+        res = getattr(vizdoom.ScreenResolution, resolution)
+    except AttributeError as err:
+        raise QdError(f"unknown engine setting: {err}") from None
+    game = vizdoom.DoomGame()
+    game.set_doom_config_path(str(cache_dir() / "_vizdoom.ini"))
+    game.set_doom_game_path(str(freedoom_wad()))
+    game.set_doom_scenario_path(str(wad))
+    game.set_doom_map(lump.lower())
+    game.set_screen_resolution(res)
+    game.set_screen_format(screen_format)
+    game.set_window_visible(False)
+    game.set_render_hud(hud)
+    game.set_render_crosshair(False)
+    game.set_render_weapon(True)
+    game.set_render_decals(False)
+    game.set_render_particles(False)
+    game.set_render_messages(False)
+    game.set_render_corpses(True)
+    game.set_sound_enabled(False)
+    game.set_mode(vizdoom.Mode.PLAYER)
+    return game
+
+
 def create_game(
     wad: str | Path,
     lump: str = "MAP01",
@@ -88,34 +120,14 @@ def create_game(
     2-4x faster on a shared machine. log_path: engine log file (`+logfile`).
     Game variables are GAME_VARIABLES, in that order.
     """
-    wad = Path(wad)
-    if not wad.is_file():
-        raise QdError(f"{wad}: map WAD not found")
     try:
-        res = getattr(vizdoom.ScreenResolution, resolution)
         button_ids = [getattr(vizdoom.Button, b) for b in buttons]
     except AttributeError as err:
         raise QdError(f"unknown engine setting: {err}") from None
-    game = vizdoom.DoomGame()
-    game.set_doom_config_path(str(cache_dir() / "_vizdoom.ini"))
-    game.set_doom_game_path(str(freedoom_wad()))
-    game.set_doom_scenario_path(str(wad))
-    game.set_doom_map(lump.lower())
-    game.set_screen_resolution(res)
-    game.set_screen_format(vizdoom.ScreenFormat.GRAY8)
-    game.set_window_visible(False)
-    game.set_render_hud(False)
-    game.set_render_crosshair(False)
-    game.set_render_weapon(True)
-    game.set_render_decals(False)
-    game.set_render_particles(False)
-    game.set_render_messages(False)
-    game.set_render_corpses(True)
+    game = _headless_game(wad, lump, resolution, vizdoom.ScreenFormat.GRAY8, hud=False)
     game.set_depth_buffer_enabled(depth)
     game.set_labels_buffer_enabled(labels)
     game.set_objects_info_enabled(objects)
-    game.set_sound_enabled(False)
-    game.set_mode(vizdoom.Mode.PLAYER)
     game.set_available_buttons(button_ids)
     game.set_available_game_variables([getattr(vizdoom.GameVariable, v) for v in GAME_VARIABLES])
     game.set_episode_start_time(episode_start_time)
@@ -225,29 +237,6 @@ def create_replay_game(
     hud: draw the status bar (health, shells, armor), useful in a video. No buttons
     or game variables: a replay only reads the demo's inputs (ENGINE.md "Recording").
     """
-    wad = Path(wad)
-    if not wad.is_file():
-        raise QdError(f"{wad}: map WAD not found")
-    try:
-        res = getattr(vizdoom.ScreenResolution, resolution)
-    except AttributeError as err:
-        raise QdError(f"unknown engine setting: {err}") from None
-    game = vizdoom.DoomGame()
-    game.set_doom_config_path(str(cache_dir() / "_vizdoom.ini"))
-    game.set_doom_game_path(str(freedoom_wad()))
-    game.set_doom_scenario_path(str(wad))
-    game.set_doom_map(lump.lower())
-    game.set_screen_resolution(res)
-    game.set_screen_format(vizdoom.ScreenFormat.RGB24)
-    game.set_window_visible(False)
-    game.set_render_hud(hud)
-    game.set_render_crosshair(False)
-    game.set_render_weapon(True)
-    game.set_render_decals(False)
-    game.set_render_particles(False)
-    game.set_render_messages(False)
-    game.set_render_corpses(True)
-    game.set_sound_enabled(False)
-    game.set_mode(vizdoom.Mode.PLAYER)
+    game = _headless_game(wad, lump, resolution, vizdoom.ScreenFormat.RGB24, hud=hud)
     game.init()
     return game
