@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Sequence
+from operator import add
 from typing import Any
 
 import numpy as np
@@ -33,6 +34,31 @@ from qdcli.config import AgentConfig
 from qdcli.errors import QdError
 
 Features = Sequence[np.ndarray]  # one int array of active indices per module
+
+
+def _sequential_sum_limit() -> int:
+    """The longest float64 vector (up to 7) whose numpy sum is the plain left-to-right
+    sum ((x0 + x1) + x2) + ..., as the update's Python path computes it.
+
+    Speed: most modules have 0-3 active features, and a few Python float operations
+    beat a numpy call there. The result must stay bit-identical to `active.sum()`, so
+    probe this numpy's summation order instead of assuming it (numpy 2.x sums short
+    vectors left to right; longer ones pairwise/SIMD). Two terms are always exact.
+    """
+    rng = np.random.default_rng(20240611)
+    for m in range(3, 8):
+        for _ in range(200):
+            x = rng.standard_normal(m) * 10.0 ** rng.integers(-6, 7, m)
+            seq = x[0].item()
+            for v in x[1:].tolist():
+                seq += v
+            if x.sum().item() != seq:
+                return m - 1
+    return 7
+
+
+# Active-feature counts up to this use plain Python floats in the TD update.
+_PY_SUM_MAX = _sequential_sum_limit()
 
 
 def _normalise_bias(index: int | None, n_features: int, where: str) -> int | None:
@@ -147,8 +173,12 @@ class QDecompositionAgent:
         self._rng = rng
         self._normalize = bool(normalize_alpha)
         self._w = [np.full((self._n_actions, n), self._init_weight) for n in sizes]
-        # In-episode state: s (features, copied) and a, set by begin_episode/step.
-        self._features: list[np.ndarray] | None = None
+        # Q_j(s, ·) of a module without active features (shared, never written).
+        self._zero_q = [0.0] * self._n_actions
+        # In-episode state: s and a, set by begin_episode/step. s is stored per module as
+        # a Python list of ints (at most _PY_SUM_MAX active features) or an intp array
+        # (copied either way: the caller may reuse its buffers); see _store.
+        self._features: list[list[int] | np.ndarray] | None = None
         self._action: int | None = None
         # Obey statistics of the current episode, per module (plain lists: cheap ++).
         self._signal_steps = [0] * len(names)
@@ -242,7 +272,7 @@ class QDecompositionAgent:
         self._obeyed_steps = [0] * len(self._names)
         feats = self._checked(features)
         action, _ = self._choose(feats, epsilon, self._rng, record=True)
-        self._features = feats
+        self._features = self._store(feats)
         self._action = action
         return action
 
@@ -265,17 +295,12 @@ class QDecompositionAgent:
         if self._features is None:
             raise RuntimeError("step() before begin_episode()")
         r = self._rewards(rewards)
-        feats = self._copy(features)
-        next_action, next_q = self._choose(feats, epsilon, self._rng, record=True)
+        if len(features) != len(self._names):
+            self._copy(features)  # raises the layout error
+        next_action, next_q = self._choose(features, epsilon, self._rng, record=True)
         if learn:
-            a = self._action
-            g = self._gamma
-            for w, f, q_next, r_j in zip(self._w, self._features, next_q, r, strict=True):
-                row = w[a]  # a view: the update writes through to w
-                active = row[f]  # w_j[a, idx_s], gathered once
-                step = self._step_size(alpha, f)
-                row[f] = active + step * (r_j + g * q_next[next_action] - active.sum())
-        self._features = feats
+            self._update(r, next_q, next_action, alpha)
+        self._features = self._store(features)
         self._action = next_action
         return next_action
 
@@ -288,19 +313,49 @@ class QDecompositionAgent:
             raise RuntimeError("end_episode() before begin_episode()")
         r = self._rewards(rewards)
         if learn:
-            a = self._action
-            for w, f, r_j in zip(self._w, self._features, r, strict=True):
-                row = w[a]
-                active = row[f]
-                row[f] = active + self._step_size(alpha, f) * (r_j - active.sum())
+            self._update(r, None, 0, alpha)
         self._features = None
         self._action = None
 
-    def _step_size(self, alpha: float, active: np.ndarray) -> float:
-        """α, or α/‖x‖² (= α / number of active binary features) when normalizing, so
-        that one update moves Q_j(s, a) a fraction α of the way to its target."""
-        n = active.shape[0]
-        return alpha / n if self._normalize and n > 1 else alpha
+    def _update(
+        self, r: list[float], next_q: list[list[float]] | None, next_action: int, alpha: float
+    ) -> None:
+        """Sarsa(0) on every module for (s, a) -> r_j (+ γ Q_j(s', a') unless terminal):
+
+            w_j[a, idx_s] += step_j * (target_j - Q_j(s, a)),  Q_j(s, a) = w_j[a, idx_s].sum()
+
+        step_j is α, or α/‖x‖² (= α / number of active binary features) with
+        normalize_alpha, so that one update moves Q_j(s, a) a fraction α of the way to
+        its target. Bit-identical to doing it with numpy for every module: short
+        feature lists use Python floats in numpy's own summation order (_PY_SUM_MAX),
+        longer ones numpy. A module without active features in s has a zero gradient
+        and is skipped.
+        """
+        a = self._action
+        g = self._gamma
+        normalize = self._normalize
+        for j, f in enumerate(self._features):
+            n = len(f)
+            if not n:
+                continue
+            target = r[j] if next_q is None else r[j] + g * next_q[j][next_action]
+            step = alpha / n if normalize and n > 1 else alpha
+            row = self._w[j][a]  # a view: the update writes through to w
+            if n == 1:
+                i = f[0]
+                v = row.item(i)
+                row[i] = v + step * (target - v)
+            elif type(f) is list:
+                vals = [row.item(i) for i in f]
+                total = vals[0]
+                for v in vals[1:]:
+                    total += v
+                d = step * (target - total)
+                for i, v in zip(f, vals, strict=True):
+                    row[i] = v + d
+            else:
+                active = row[f]  # w_j[a, idx_s], gathered once
+                row[f] = active + step * (target - active.sum().item())
 
     def act(
         self, features: Features, epsilon: float, *, rng: np.random.Generator | None = None
@@ -309,9 +364,9 @@ class QDecompositionAgent:
         obey statistics (frozen evaluation). rng: where ε draws and tie breaks come from;
         default the agent's own. Pass a separate evaluation generator so that how much
         is evaluated does not change the training trajectory."""
-        action, _ = self._choose(
-            self._copy(features), epsilon, self._rng if rng is None else rng, record=False
-        )
+        if len(features) != len(self._names):
+            self._copy(features)  # raises the layout error
+        action, _ = self._choose(features, epsilon, self._rng if rng is None else rng, record=False)
         return action
 
     def episode_obey_rates(self) -> dict[str, float]:
@@ -348,7 +403,9 @@ class QDecompositionAgent:
             "bias_index": list(self._bias),
             "weights": self.weights,
             "rng": copy.deepcopy(self._rng.bit_generator.state),
-            "features": None if self._features is None else [f.copy() for f in self._features],
+            "features": None
+            if self._features is None
+            else [np.array(f, dtype=np.intp) for f in self._features],
             "action": self._action,
             "signal_steps": list(self._signal_steps),
             "obeyed_steps": list(self._obeyed_steps),
@@ -386,7 +443,7 @@ class QDecompositionAgent:
         for name in self._names:
             self.set_weights(name, weights[name])
         self._rng.bit_generator.state = copy.deepcopy(rng_state)
-        self._features = None if features is None else self._checked(features)
+        self._features = None if features is None else self._store(self._checked(features))
         self._action = None if action is None else int(action)
         self._signal_steps = signal
         self._obeyed_steps = obeyed
@@ -394,32 +451,53 @@ class QDecompositionAgent:
     # ------------------------------------------------------------------ internals
 
     def _choose(
-        self, feats: list[np.ndarray], epsilon: float, rng: np.random.Generator, record: bool
-    ) -> tuple[int, list[np.ndarray]]:
-        """ε-greedy arbitration in s; returns (action, per-module Q_j(s, ·) arrays)."""
+        self, feats: Features, epsilon: float, rng: np.random.Generator, record: bool
+    ) -> tuple[int, list[list[float]]]:
+        """ε-greedy arbitration in s; returns (action, per-module Q_j(s, ·) as lists).
+
+        feats are only read (not kept). Q values are exactly the numpy ones (take + sum
+        per module); their total adds modules in module order, as `q` does. A module
+        without active features contributes Q_j = 0 (adding it to the total is a no-op).
+        """
         # take() is the cheapest gather here; Q_j(s, ·) for all actions in one call.
-        qs = [w.take(f, axis=1).sum(axis=1) for w, f in zip(self._w, feats, strict=True)]
+        qs = []
+        total = None
+        for w, f in zip(self._w, feats, strict=True):
+            if len(f):
+                q = w.take(f, axis=1).sum(axis=1).tolist()
+                # Python lists beat numpy for ~6 actions (same IEEE additions).
+                total = q if total is None else list(map(add, total, q))
+            else:
+                q = self._zero_q
+            qs.append(q)
         if epsilon > 0.0 and rng.random() < epsilon:
             action = int(rng.integers(self._n_actions))
         else:
-            total = qs[0]
-            for q_j in qs[1:]:
-                total = total + q_j
+            values = self._zero_q if total is None else total
             # Exact float ties are common (all weights start equal): break them uniformly.
-            # Python lists beat numpy for ~6 actions.
-            values = total.tolist()
             best = max(values)
             ties = [i for i, v in enumerate(values) if v == best]
             action = ties[0] if len(ties) == 1 else ties[int(rng.integers(len(ties)))]
         if record:
             for j, (f, b, q_j) in enumerate(zip(feats, self._bias, qs, strict=True)):
                 # Unique indices: more than one active, or one that is not the bias.
-                if f.size > 1 or (f.size == 1 and f[0] != b):
+                n = len(f)
+                if n > 1 or (n == 1 and f[0] != b):
                     self._signal_steps[j] += 1
-                    values = q_j.tolist()
-                    if values[action] == max(values):
+                    if q_j[action] == max(q_j):
                         self._obeyed_steps[j] += 1
         return action, qs
+
+    def _store(self, features: Features) -> list[list[int] | np.ndarray]:
+        """A copy of s for the next update: short index lists as Python ints, longer
+        ones as intp arrays (numpy's native index type)."""
+        out: list[list[int] | np.ndarray] = []
+        for f in features:
+            if len(f) <= _PY_SUM_MAX:
+                out.append([int(i) for i in f] if type(f) is list else f.tolist())
+            else:
+                out.append(np.array(f, dtype=np.intp))
+        return out
 
     def _copy(self, features: Features) -> list[np.ndarray]:
         # Copy (and make intp, numpy's native index type): the caller may reuse buffers,
@@ -442,6 +520,8 @@ class QDecompositionAgent:
         return feats
 
     def _rewards(self, rewards: np.ndarray) -> list[float]:
+        if type(rewards) is list and len(rewards) == len(self._names):
+            return [float(x) for x in rewards]
         r = np.asarray(rewards, dtype=np.float64).tolist()
         if not isinstance(r, list) or len(r) != len(self._names):
             raise QdError(f"expected {len(self._names)} module rewards, got {rewards!r}")

@@ -12,13 +12,16 @@ weights. Two grids exist:
 
 The optional bias feature is the last index, `n_cells`.
 
-Speed: inputs are tiny (about 10 objects, 9-16 rays), so numpy call overhead, not
-arithmetic, is the cost. The binners precompute bin edges and lookup tables once per
-module so that a step is a few array-method calls (searchsorted, take, nonzero).
+Speed: inputs are tiny (0-4 objects on screen, 9-16 rays), so numpy call overhead,
+not arithmetic, is the cost. The binners precompute bin edges and lookup tables once
+per module so that a step is a few array-method calls (searchsorted, take, nonzero);
+for the object grid, `ObjectGridBinner.active_lists` bins a handful of objects given
+as Python floats with `bisect` instead, same edges, same cells.
 """
 
 from __future__ import annotations
 
+from bisect import bisect_left, bisect_right
 from dataclasses import dataclass
 
 import numpy as np
@@ -115,6 +118,12 @@ class ObjectGridBinner:
         self._lut = np.concatenate((table, np.full(block, self._dump))).astype(np.int64)
         self.drop_offset = block
         self._bias_index = bias_index
+        # The same edges as Python floats (exact: float32 -> float64) for active_lists.
+        self._n_angle = n_angle
+        self._max_r = float(self._dist_edges[-1])
+        self._dist_inner = self._dist_edges[:-1].tolist()
+        self._angle_list = self._angle_edges.tolist()
+        self._bias_list = [] if bias_index is None else [bias_index]
 
     def active(
         self, distance: np.ndarray, bearing: np.ndarray, offset: np.ndarray | int = 0
@@ -135,6 +144,28 @@ class ObjectGridBinner:
         if self._bias_index is not None:
             occupied[self._bias_index] = True
         return occupied[: self.size].nonzero()[0]
+
+    def active_lists(self, distance: list[float], bearing: list[float]) -> np.ndarray:
+        """`active(distance, bearing)` for objects given as Python floats (e.g. from
+        `.tolist()` of the float32 observation arrays): the same cells, faster for the
+        few objects a step sees. No drop offset: pass only the objects to bin.
+
+        Same comparisons as the searchsorted edges (so also the same float32 "exactly"):
+        a distance > max_r (or NaN) is dropped, else its bin counts the inner edges
+        < d; the angle slot counts the edges <= b, 0 and n_angle + 1 being outside.
+        """
+        n_angle = self._n_angle
+        max_r = self._max_r
+        inner = self._dist_inner
+        edges = self._angle_list
+        cells = set()
+        for d, b in zip(distance, bearing, strict=True):
+            if not d <= max_r:
+                continue
+            slot = bisect_right(edges, b)
+            if 0 < slot <= n_angle:
+                cells.add(bisect_left(inner, d) * n_angle + n_angle - slot)
+        return np.array(sorted(cells) + self._bias_list, np.int64)
 
 
 class DistanceGridBinner:

@@ -24,6 +24,10 @@ _VARS = ("HEALTH", "ARMOR", "AMMO3", "KILLCOUNT", "POSITION_X", "POSITION_Y", "A
 
 # ENGINE.md: the depth buffer holds perpendicular distance / 7.2 map units (uint8).
 DEPTH_UNITS_PER_VALUE = 7.2
+# uint8 depth value -> float32 map units, exactly `value.astype(float32) * 7.2`.
+_DEPTH_LUT = np.arange(256).astype(np.float32) * DEPTH_UNITS_PER_VALUE
+# Engine actor name -> Kind code as a plain int (cheaper to collect than the enum).
+_KIND_CODE = {name: int(kind) for name, kind in KIND_BY_ACTOR.items()}
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
@@ -184,8 +188,8 @@ class GameSession:
         if g.is_episode_finished():
             return self._terminal(self._end_reason())
         state = g.get_state()
-        v = state.game_variables
-        health, armor, shells, kills, x, y, angle = (float(v[i]) for i in self._var_idx)
+        v = state.game_variables.tolist()
+        health, armor, shells, kills, x, y, angle = (v[i] for i in self._var_idx)
         obs = Observation(
             step=self._step,
             health=health,
@@ -231,18 +235,23 @@ class GameSession:
         return "timeout"
 
     def _visible(self, labels, px: float, py: float, angle: float) -> VisibleObjects:
-        kinds, dists, bearings, ids = [], [], [], []
+        # Per label: Python floats (a step sees ~4 labels, ~1.5 of them objects we know).
+        kinds = None
+        code = _KIND_CODE.get
+        hypot, atan2, degrees = math.hypot, math.atan2, math.degrees
         for label in labels:
-            kind = KIND_BY_ACTOR.get(label.object_name)
+            kind = code(label.object_name)
             if kind is None:  # the player's own weapon sprite, dead monsters, decor
                 continue
+            if kinds is None:
+                kinds, dists, bearings, ids = [], [], [], []
             dx = label.object_position_x - px
             dy = label.object_position_y - py
             kinds.append(kind)
-            dists.append(math.hypot(dx, dy))
-            bearings.append((math.degrees(math.atan2(dy, dx)) - angle + 180.0) % 360.0 - 180.0)
+            dists.append(hypot(dx, dy))
+            bearings.append((degrees(atan2(dy, dx)) - angle + 180.0) % 360.0 - 180.0)
             ids.append(label.object_id)
-        if not kinds:
+        if kinds is None:
             return _NO_OBJECTS
         return VisibleObjects(
             kind=np.array(kinds, np.int8),
@@ -258,6 +267,8 @@ class GameSession:
             self._ray_row = min(h - 1, int(spec.row * h))
             # Ray i looks through the centre of the i-th of `rays` equal screen slices.
             self._ray_cols = ((np.arange(spec.rays) + 0.5) * w / spec.rays).astype(np.intp)
+        if depth.dtype == np.uint8:  # a table lookup: the same float32 values, fewer calls
+            return _DEPTH_LUT.take(depth[self._ray_row].take(self._ray_cols))
         return depth[self._ray_row, self._ray_cols].astype(np.float32) * DEPTH_UNITS_PER_VALUE
 
 

@@ -41,6 +41,7 @@ _PICKUP_COUNTER_BY_KIND = {
     Kind.BLUE_ARMOR: "pickups_armor",
 }
 _RULE_VARIABLES = ("health", "armor", "shells")
+_FLOAT32 = np.dtype(np.float32)
 _RULE_OPS = (">=", "<=")
 
 
@@ -56,6 +57,9 @@ class StepEvents:
 
 
 _NO_EVENTS = StepEvents()
+# The shared "nothing happened" value step_events returns (most steps): `ev is NO_EVENTS`
+# lets a caller skip adding up zeros.
+NO_EVENTS = _NO_EVENTS
 
 
 def step_events(prev: Observation, obs: Observation, action: int, attack_action: int) -> StepEvents:
@@ -174,6 +178,10 @@ class Module:
                 bias_index=self.layout.bias_index,
             )
         self._rules, self._offset_tables = self._ignore_tables(cfg, where)
+        # The same tables as Python tuples of "seen" flags per Kind code (features()).
+        self._seen_tables = tuple(
+            tuple(v == 0 for v in table.tolist()) for table in self._offset_tables
+        )
         # Bias-only / empty result shared by every step with nothing in view (read-only).
         self._nothing = np.array(
             [] if self.layout.bias_index is None else [self.layout.bias_index], np.int64
@@ -192,6 +200,9 @@ class Module:
         if self._circle_radius > 0 and self._circle_scale <= 0:
             raise QdError(f"{where}.reward.circle_scale must be > 0, got {reward.circle_scale}")
         self._bump_threshold = float(reward.bump_threshold)
+        # Rays are float32, and numpy compares a float32 with a Python float in float32:
+        # the threshold as the float32 it becomes there (exact as a Python float).
+        self._bump_threshold32 = float(np.float32(self._bump_threshold))
         self._bump_penalty = float(reward.bump_penalty)
         self._centre: tuple[float, float] | None = None
         self.exploration_progress = 0.0
@@ -234,14 +245,18 @@ class Module:
             tables.append(np.where(seen, 0, self._objects.drop_offset).astype(np.int64))
         return tuple(rules), tuple(tables)
 
-    def _offset_table(self, obs: Observation) -> np.ndarray:
-        """Kind code -> binner offset (see _ignore_tables) for the player's state now."""
+    def _active_rules(self, obs: Observation) -> int:
+        """The combination of ignore rules that hold now (bit i = rule i)."""
         active = 0
         for bit, (variable, is_ge, threshold) in enumerate(self._rules):
             value = getattr(obs, variable)
             if (value >= threshold) if is_ge else (value <= threshold):
                 active |= 1 << bit
-        return self._offset_tables[active]
+        return active
+
+    def _offset_table(self, obs: Observation) -> np.ndarray:
+        """Kind code -> binner offset (see _ignore_tables) for the player's state now."""
+        return self._offset_tables[self._active_rules(obs)]
 
     def seen_kinds(self, obs: Observation) -> tuple[Kind, ...]:
         """The kinds this module would see given the player's health / armor / shells."""
@@ -264,9 +279,17 @@ class Module:
             objects = obs.objects
             if objects.kind.shape[0] == 0:
                 return self._nothing
-            return self._objects.active(
-                objects.distance, objects.bearing, self._offset_table(obs).take(objects.kind)
-            )
+            # A few objects: plain Python beats numpy calls (see ObjectGridBinner).
+            seen = self._seen_tables[self._active_rules(obs) if self._rules else 0]
+            keep = [i for i, k in enumerate(objects.kind.tolist()) if seen[k]]
+            if not keep:
+                return self._nothing
+            distance = objects.distance.tolist()
+            bearing = objects.bearing.tolist()
+            if len(keep) < len(distance):
+                distance = [distance[i] for i in keep]
+                bearing = [bearing[i] for i in keep]
+            return self._objects.active_lists(distance, bearing)
         rays = obs.rays
         if rays.shape[0] == 0:  # terminal observations may carry no rays
             return self._nothing
@@ -289,15 +312,16 @@ class Module:
         pickup, kill and shot terms (the navigation map's per-step score).
         """
         total = 0.0
-        if self._pickup_counters:
-            pickups = 0
-            for counter in self._pickup_counters:
-                pickups += getattr(events, counter)
-            total += self._pickup * pickups
-        if self._kill:
-            total += self._kill * events.kills
-        if self._shot:
-            total -= self._shot * events.shots
+        if events is not _NO_EVENTS:  # most steps nothing happened: every term is 0
+            if self._pickup_counters:
+                pickups = 0
+                for counter in self._pickup_counters:
+                    pickups += getattr(events, counter)
+                total += self._pickup * pickups
+            if self._kill:
+                total += self._kill * events.kills
+            if self._shot:
+                total -= self._shot * events.shots
 
         progress = 0.0
         if self._circle_radius > 0:
@@ -309,14 +333,20 @@ class Module:
             progress = (d_new - d_old) / self._circle_scale
             if d_new > self._circle_radius:
                 self._centre = (float(obs.x), float(obs.y))
-        rays = obs.rays
-        if (
-            self._bump_penalty
-            and not obs.done
-            and rays.shape[0]
-            and rays.min() < self._bump_threshold
-        ):
-            progress -= self._bump_penalty
+        if self._bump_penalty and not obs.done:
+            rays = obs.rays
+            if rays.shape[0]:
+                # min over Python floats: ~9 rays, cheaper than a numpy reduction.
+                if rays.dtype is _FLOAT32:
+                    values = rays.tolist()
+                    # numpy's min is NaN if any ray is (then no bump); Python's may not be.
+                    bumped = min(values) < self._bump_threshold32 and not any(
+                        v != v for v in values
+                    )
+                else:
+                    bumped = rays.min() < self._bump_threshold
+                if bumped:
+                    progress -= self._bump_penalty
         self.exploration_progress = progress
         return total + progress - self._living
 

@@ -30,7 +30,7 @@ from qdcli.config import MODULE_NAMES, Config, DistanceGrid, MapConfig, Schedule
 from qdcli.errors import EngineCrash, QdError
 from qdcli.game import GameSession, RaySpec, episode_seed, resolve_wad
 from qdcli.logs import EPISODES, EVALS, log_path, read_log, seed_dir, write_log
-from qdcli.modules import Module, StepEvents, build_modules, step_events
+from qdcli.modules import NO_EVENTS, Module, StepEvents, build_modules, step_events
 from qdcli.trace import TraceRow, default_trace_path, write_trace
 from qdcli.weights import ModuleWeights, check_compatible, load_weights, module_fingerprint
 from qdcli.weights import save_weights as write_weights_file
@@ -332,34 +332,42 @@ class _Seed:
         alpha0 = schedules.value(phase.alpha, st.phase_step)
         eps0 = schedules.value(phase.epsilon, st.phase_step)
         a = agent.begin_episode([m.features(obs) for m in modules], eps0)
-        n = len(modules)
-        module_reward = np.zeros(n)
+        # The per-step loop: plain Python lists and local names (~30 µs of Python per
+        # step beside the engine's ~350). Module rewards add up per module in step order,
+        # as a numpy accumulator would.
+        module_reward = [0.0] * len(modules)
         tally = EpisodeTally()
         evaluated = False
         end_reason = "budget"
-        rewards = np.zeros(n)
         explorer = _explorer(modules)
+        value = schedules.value
+        alpha_schedule, epsilon_schedule, phase_steps = phase.alpha, phase.epsilon, phase.steps
+        step, attack = session.step, self.attack
         while True:
-            obs2 = session.step(a)
-            ev = step_events(obs, obs2, a, self.attack)
-            for j, m in enumerate(modules):
-                rewards[j] = m.reward(obs, obs2, ev)
-            module_reward += rewards
-            tally.add(ev, explorer)
+            obs2 = step(a)
+            ev = step_events(obs, obs2, a, attack)
+            rewards = [m.reward(obs, obs2, ev) for m in modules]
+            module_reward = [t + r for t, r in zip(module_reward, rewards, strict=True)]
+            if ev is not NO_EVENTS:
+                tally.add(ev, None)
+            if explorer is not None:
+                tally.exploration += explorer.exploration_progress
             st.phase_step += 1
             st.total_step += 1
-            alpha = schedules.value(phase.alpha, st.phase_step - 1)
+            phase_step = st.phase_step
+            alpha = value(alpha_schedule, phase_step - 1)
             if obs2.done:
                 agent.end_episode(rewards, alpha=alpha)
                 end_reason = obs2.end_reason or "timeout"
             else:
-                eps = schedules.value(phase.epsilon, st.phase_step)
-                features = [m.features(obs2) for m in modules]
-                a = agent.step(rewards, features, alpha=alpha, epsilon=eps)
-            if every > 0 and st.phase_step % every == 0 and st.phase_step < phase.steps:
+                eps = value(epsilon_schedule, phase_step)
+                a = agent.step(
+                    rewards, [m.features(obs2) for m in modules], alpha=alpha, epsilon=eps
+                )
+            if every > 0 and phase_step % every == 0 and phase_step < phase_steps:
                 self._evaluate(phase, agent, st)
                 evaluated = True
-            if obs2.done or st.phase_step >= phase.steps:
+            if obs2.done or phase_step >= phase_steps:
                 break  # a budget cut mid-episode is logged with end_reason "budget"
             obs = obs2
             if st.total_step % 500 == 0:
@@ -375,7 +383,7 @@ class _Seed:
             "step_end": st.phase_step,
             "steps": st.phase_step - step_start,
             "score": tally.score(map_cfg),
-            "reward": float(module_reward.sum()),
+            "reward": float(np.sum(module_reward)),
             "kills": tally.kills,
             "shots": tally.shots,
             "pickups_health": tally.health,

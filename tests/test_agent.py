@@ -381,3 +381,114 @@ def test_transfer_then_set_weights_into_a_combined_agent():
     agent.set_weights("ammo", transfer_weights(SRC, 3, 3, None))
     np.testing.assert_array_equal(agent.weights["ammo"], [[1, 2, 3], [4, 5, 6]])
     np.testing.assert_array_equal(agent.weights["health"], np.ones((2, 2)))
+
+
+# ------------------------------------------------- equivalence with a plain Algorithm 3
+
+
+class _PlainAlgorithm3:
+    """Thesis Algorithm 3 written as plainly as possible, as the reference for the
+    optimised agent: Q_j(s, ·) = w_j[:, idx].sum(1); a = ε-greedy argmax of Σ_j Q_j
+    with uniform tie breaks; every module learns with Sarsa on its own reward.
+
+    Numerics follow the agent's: the gather is `take` (w[:, idx] is Fortran-ordered and
+    sums in another order, a last-bit difference), modules are added in module order.
+    """
+
+    def __init__(self, sizes, n_actions, *, gamma, bias, normalize, seed):
+        self.w = [np.full((n_actions, n), 1.0) for n in sizes]
+        self.n_actions, self.gamma, self.bias, self.normalize = n_actions, gamma, bias, normalize
+        self.rng = np.random.default_rng(seed)
+        self.signal = [0] * len(sizes)
+        self.obeyed = [0] * len(sizes)
+
+    def choose(self, feats, eps):
+        qs = [w.take(f, axis=1).sum(axis=1) for w, f in zip(self.w, feats, strict=True)]
+        if eps > 0.0 and self.rng.random() < eps:
+            a = int(self.rng.integers(self.n_actions))
+        else:
+            total = qs[0]
+            for q in qs[1:]:
+                total = total + q
+            ties = np.flatnonzero(total == total.max())
+            a = int(ties[0]) if len(ties) == 1 else int(ties[self.rng.integers(len(ties))])
+        for j, (f, b, q) in enumerate(zip(feats, self.bias, qs, strict=True)):
+            if len(f) > 1 or (len(f) == 1 and f[0] != b):
+                self.signal[j] += 1
+                self.obeyed[j] += bool(q[a] == q.max())
+        return a, qs
+
+    def update(self, s, a, r, target_q):
+        for j, (w, f) in enumerate(zip(self.w, s, strict=True)):
+            step = self.alpha / len(f) if self.normalize and len(f) > 1 else self.alpha
+            target = r[j] if target_q is None else r[j] + self.gamma * target_q[j]
+            w[a, f] += step * (target - w[a, f].sum())
+
+
+@pytest.mark.parametrize("normalize", [False, True])
+@pytest.mark.parametrize("bias", [None, [11, None, 0, None]])
+def test_agent_matches_a_plain_algorithm_3_exactly(normalize, bias):
+    sizes, n_actions = [12, 7, 20, 40], 6
+    rng = np.random.default_rng(11)
+    agent = QDecompositionAgent(
+        [f"m{j}" for j in range(4)],
+        sizes,
+        n_actions,
+        gamma=0.9,
+        bias_index=bias,
+        normalize_alpha=normalize,
+        rng=np.random.default_rng(3),
+    )
+    ref = _PlainAlgorithm3(
+        sizes, n_actions, gamma=0.9, bias=bias or [None] * 4, normalize=normalize, seed=3
+    )
+
+    def features():
+        # 0..4 active features for the small modules (most steps see little), 0..12
+        # for the big one (the exploration module has 9-10): every code path runs.
+        out = []
+        for j, n in enumerate(sizes):
+            k = int(rng.integers(0, 13 if j == 3 else 5))
+            f = np.sort(rng.choice(n, min(k, n), replace=False)).astype(np.int64)
+            if bias and bias[j] is not None and rng.random() < 0.7:
+                f = np.union1d(f, [bias[j]]).astype(np.int64)
+            out.append(f)
+        return out
+
+    def rewards():
+        # Discrete rewards (living penalty, pickups) keep exact Q ties around; a few
+        # continuous ones make every summation-order slip visible.
+        r = rng.choice([0.0, -0.01, 1.0, -0.5], size=4)
+        return r + (rng.normal(size=4) if rng.random() < 0.2 else 0.0)
+
+    actions, ref_actions = [], []
+    for episode in range(30):
+        s = features()
+        eps = 0.3 if episode % 3 else 0.0
+        a = agent.begin_episode(s, eps)
+        ref.signal, ref.obeyed = [0] * 4, [0] * 4
+        ra, _ = ref.choose(s, eps)
+        actions.append(a)
+        ref_actions.append(ra)
+        for _t in range(int(rng.integers(1, 40))):
+            r, s2 = rewards(), features()
+            ref.alpha = agent_alpha = 0.5 / (1 + episode)
+            a = agent.step(r, s2, alpha=agent_alpha, epsilon=eps)
+            ra2, q2 = ref.choose(s2, eps)
+            ref.update(s, ra, r, [q[ra2] for q in q2])
+            actions.append(a)
+            ref_actions.append(ra2)
+            s, ra = s2, ra2
+        r = rewards()
+        agent.end_episode(r, alpha=0.1)
+        ref.alpha = 0.1
+        ref.update(s, ra, r, None)
+        assert agent.episode_obey_counts() == {
+            f"m{j}": (ref.signal[j], ref.obeyed[j]) for j in range(4)
+        }
+        assert actions == ref_actions
+    assert len(set(actions)) == n_actions
+    for j, w in enumerate(ref.w):
+        # Bit-identical, not just close: same additions in the same order.
+        np.testing.assert_array_equal(agent.weights[f"m{j}"], w)
+        assert not np.all(w == 1.0)

@@ -150,3 +150,29 @@ def test_with_bias_and_dense():
     assert with_bias(np.array([1], np.int64), no_bias).tolist() == [1]
     x = dense(idx, layout.size)
     assert x.shape == (13,) and x.sum() == 3.0 and x[[1, 7, 12]].tolist() == [1.0, 1.0, 1.0]
+
+
+@pytest.mark.parametrize("bias_index", [None, 35])
+def test_active_lists_matches_active_on_random_and_edge_objects(bias_index):
+    grid = dict(max_r=900.0, n_dist=7, n_angle=5, fov=100.0)
+    binner = ObjectGridBinner(**grid, bias_index=bias_index)
+    rng = np.random.default_rng(3)
+    # Edge values exactly (in float32), and just either side of them.
+    d_edges = binner._dist_edges
+    a_edges = binner._angle_edges
+    special_d = np.concatenate([d_edges, np.nextafter(d_edges, 0), np.nextafter(d_edges, 1e9)])
+    special_b = np.concatenate([a_edges, np.nextafter(a_edges, -1e9), np.nextafter(a_edges, 1e9)])
+    for trial in range(300):
+        n = int(rng.integers(0, 8))
+        d = (rng.random(n) * 1300 - 50).astype(np.float32)
+        b = ((rng.random(n) - 0.5) * 360).astype(np.float32)
+        if trial % 2:
+            d[: n // 2] = rng.choice(special_d, n // 2)
+            b[n // 2 :] = rng.choice(special_b, n - n // 2)
+        for dtype in (np.float32, np.float64):  # observations are float32; tests may not be
+            dd, bb = d.astype(dtype), b.astype(dtype)
+            got = binner.active_lists(dd.tolist(), bb.tolist())
+            assert got.dtype == np.int64
+            assert got.tolist() == binner.active(dd, bb).tolist()
+    nan = float("nan")
+    assert binner.active_lists([nan, 100.0], [0.0, nan]).tolist() == binner._bias_list

@@ -343,3 +343,23 @@ def test_bad_ignore_rules_raise_qderror(rule, message):
     cfg = ModuleConfig("ammo", grid("shell"), (rule,), RewardConfig())
     with pytest.raises(QdError, match=message):
         Module(cfg, FOV, bias=False)
+
+
+def test_bump_check_matches_numpy_on_float32_edges_and_nan():
+    """The bump test compares like numpy does (float32 rays against the threshold as a
+    float32, NaN anywhere means no bump), whatever the fast path."""
+    from dataclasses import replace
+
+    cfg = MODULES["exploration"]
+    explore = Module(replace(cfg, reward=replace(cfg.reward, bump_threshold=30.1)), FOV, False)
+    t32 = np.float32(30.1)  # 30.1f < 30.1 as doubles, but numpy compares in float32
+    below = np.nextafter(t32, np.float32(0))
+    for rays in ([t32] * 4, [below, 300, 300, 300], [np.nan, 1, 300, 300], [1, np.nan, 300, 300]):
+        for dtype in (np.float32, np.float64):
+            r = np.array(rays, dtype)
+            expected = bool(r.min() < 30.1)  # the rule as numpy evaluates it
+            start = obs(rays=[300.0] * 4)
+            explore.reset(start)
+            got = explore.reward(start, replace(start, rays=r), StepEvents())
+            assert (got == pytest.approx(-0.1 - LIVING)) == expected, (rays, dtype)
+            assert (got == pytest.approx(-LIVING)) != expected
