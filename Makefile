@@ -8,13 +8,17 @@ BIN := $(VENV)/bin
 $(BIN)/qd: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev,video]'
+	$(BIN)/pip install --quiet -e '.[dev,video,ray]'
 	touch $@
 
 setup: $(BIN)/qd
 
+# The main job: the thesis's experiment grid at a tiny scale (experiments/quick.toml), ending
+# in the figures and a summary under results/demo/quick/. Complete runs are skipped, so a
+# second `make demo` only redraws; `rm -rf results/demo` to start over.
 demo: setup
-	$(BIN)/qd demo
+	$(BIN)/qd maps show validation --out results/demo/validation-map.png
+	$(BIN)/qd experiment run experiments/quick.toml --results results/demo --resume
 
 test: setup
 	$(BIN)/ruff check qdcli tests

@@ -9,7 +9,9 @@ core, so the ratios compare like with like.
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
+import queue
 import statistics
 import tempfile
 import time
@@ -20,6 +22,7 @@ import numpy as np
 
 from qdcli import engine
 from qdcli.config import MODULE_NAMES, Config, DistanceGrid
+from qdcli.errors import QdError
 from qdcli.game import GameSession, RaySpec, resolve_wad
 from qdcli.modules import build_modules, step_events
 
@@ -135,3 +138,74 @@ def run_bench(
         "train_steps_per_s": round(train, 1),
         "train_ratio": round(train / eng, 3),
     }
+
+
+# ------------------------------------------------------------------ worker scaling
+
+
+def parse_workers(text: str) -> list[int]:
+    """Parse "1,2,4" -> [1, 2, 4]; each at least 1 and at most the available cores."""
+    try:
+        counts = sorted({int(x) for x in text.split(",") if x.strip()})
+    except ValueError:
+        raise QdError(
+            f"--workers: expected comma-separated counts such as 1,2, got {text!r}"
+        ) from None
+    cores = len(os.sched_getaffinity(0))
+    if not counts or counts[0] < 1:
+        raise QdError(f"--workers: counts must be >= 1, got {text!r}")
+    if counts[-1] > cores:
+        raise QdError(
+            f"--workers: {counts[-1]} workers, but only {cores} cores are available "
+            "(each worker needs its own core)"
+        )
+    return counts
+
+
+def _scaling_worker(cfg: Config, map_name: str, steps: int, core: int, start, out) -> None:
+    os.sched_setaffinity(0, {core})
+    start.wait()  # every worker starts its loop (engine start included) together
+    t0 = time.perf_counter()
+    rate = bench_training(cfg, map_name, steps, core)
+    out.put((core, rate, time.perf_counter() - t0))
+
+
+def measure_workers(cfg: Config, map_name: str, steps: int, n: int) -> dict:
+    """n pinned processes (cores 0..n-1 of the affinity), each running the training loop
+    for `steps` steps from a common start. Aggregate steps/s = n x steps / the slowest
+    worker's wall time (engine start included), so stragglers count against it."""
+    ctx = mp.get_context("spawn")
+    cores = sorted(os.sched_getaffinity(0))[:n]
+    start = ctx.Barrier(n)
+    out = ctx.Queue()
+    procs = [
+        ctx.Process(target=_scaling_worker, args=(cfg, map_name, steps, c, start, out))
+        for c in cores
+    ]
+    for p in procs:
+        p.start()
+    results = []
+    try:
+        for _ in procs:
+            results.append(out.get(timeout=600))
+    except queue.Empty:
+        raise QdError(f"bench: a scaling worker did not finish ({n} workers)") from None
+    finally:
+        for p in procs:
+            p.join(timeout=30)
+    wall = max(r[2] for r in results)
+    return {
+        "workers": n,
+        "steps_per_s": round(n * steps / wall, 1),
+        "worker_steps_per_s": [round(r[1], 1) for r in sorted(results)],
+    }
+
+
+def run_scaling(cfg: Config, map_name: str, steps: int, counts: list[int]) -> list[dict]:
+    """[{workers, steps_per_s, efficiency, worker_steps_per_s}] for each count (1 is
+    always measured: efficiency = aggregate / (workers x the single worker's))."""
+    rows = [measure_workers(cfg, map_name, steps, n) for n in sorted({1, *counts})]
+    single = rows[0]["steps_per_s"]
+    for row in rows:
+        row["efficiency"] = round(row["steps_per_s"] / (row["workers"] * single), 3)
+    return [r for r in rows if r["workers"] in counts]

@@ -6,13 +6,11 @@ work is done by library modules that tests call directly.
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Annotated
-
 import typer
 from typer.core import TyperGroup
 
 from qdcli.cli_config import config_app
+from qdcli.cli_experiment import register as register_experiment
 from qdcli.cli_maps import maps_app
 from qdcli.cli_plot import register as register_plot
 from qdcli.cli_train import register as register_training
@@ -44,39 +42,4 @@ register_training(app)
 register_plot(app)
 register_video(app)
 
-
-@app.command()
-def bench(
-    config: Annotated[Path, typer.Option("--config", help="Experiment config.")] = Path(
-        "experiments/thesis.toml"
-    ),
-    map_name: Annotated[str, typer.Option("--map", help="Map to measure on.")] = (
-        "deathmatch_practice"
-    ),
-    steps: Annotated[int, typer.Option("--steps", help="Learning steps per measurement.")] = 3000,
-    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
-) -> None:
-    """Measure engine vs. learning-loop speed (steps/s) on one pinned core."""
-    import json
-
-    from qdcli.bench import run_bench
-    from qdcli.config import load_config
-
-    cfg = load_config(config)
-    if map_name not in cfg.maps:
-        raise QdError(f"--map: unknown map {map_name!r} (known: {', '.join(cfg.maps)})")
-    if steps < 100:
-        raise QdError(f"--steps: must be >= 100, got {steps}")
-    result = run_bench(cfg, map_name, steps)
-    if as_json:
-        typer.echo(json.dumps(result))
-        return
-    from rich.console import Console
-    from rich.table import Table
-
-    t = Table(title=f"qd bench on {map_name}, {steps} steps, one pinned core")
-    t.add_column("measurement")
-    t.add_column("value", justify="right")
-    for k, v in result.items():
-        t.add_row(k, str(v))
-    Console().print(t)
+register_experiment(app)  # `experiment` group and `bench` (with --workers)

@@ -43,8 +43,11 @@ def plot(
         ),
     ] = None,
 ) -> None:
-    """Draw the thesis's figures from runs (training curves, rotation and pretrain
-    panels, validation comparison) or a weights file; writes each figure's data too."""
+    """Draw the thesis's figures from runs, or a weights file's module grids.
+
+    Training curves, rotation and pretrain panels, the validation comparison; each
+    figure's data is written beside it as Parquet and CSV.
+    """
     from qdcli import figures
 
     fmts = figures.parse_formats(formats)
@@ -75,8 +78,10 @@ def summary(
     ] = "bootstrap",
     seed: Annotated[int, typer.Option("--seed", help="Random state of the bootstrap.")] = 0,
 ) -> None:
-    """Per-run final evaluation (mean and IQM with 95% CIs, best seed), obey rates and,
-    for several runs, the probability of improvement of each pair."""
+    """Final evaluation per run (mean, IQM, CIs), and P(improvement) between runs.
+
+    Also the best seed and each module's obey rate late in training.
+    """
     from qdcli import summary as sm
 
     if fmt not in sm.FORMATS:

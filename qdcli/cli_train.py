@@ -13,8 +13,8 @@ import typer
 from qdcli.config import MAP_NAMES, MODULE_NAMES, Config, load_config, override
 from qdcli.display import RunDisplay
 from qdcli.errors import QdError
-from qdcli.parallel import run_tasks
 from qdcli.logs import read_run
+from qdcli.parallel import check_backend, run_tasks
 from qdcli.runner import EvalTask, check_eval_task
 from qdcli.runs import (
     RunPlan,
@@ -51,6 +51,20 @@ CkptOpt = Annotated[
     int | None,
     typer.Option("--checkpoint-every", help="Steps between checkpoints (default: the config's)."),
 ]
+BackendOpt = Annotated[
+    str,
+    typer.Option(
+        "--backend", help="Where seeds run: local (worker processes) or ray (a Ray cluster)."
+    ),
+]
+AddressOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--address",
+        help="With --backend ray: an existing cluster (e.g. ray://head:10001 or auto); "
+        "default: a local Ray instance sized to this machine.",
+    ),
+]
 ResumeOpt = Annotated[
     bool,
     typer.Option(
@@ -76,6 +90,8 @@ class _Common:
     results: Path
     resume: bool
     checkpoint_every: int | None
+    backend: str = "local"
+    address: str | None = None
 
 
 def _config(path: Path, method: str | None, opts: _Common | None = None) -> Config:
@@ -100,13 +116,29 @@ def _workers(n: int | None) -> int:
     return n or len(os.sched_getaffinity(0))
 
 
-def _execute(plan: RunPlan, cfg: Config, workers: int | None, resume: bool) -> None:
-    n_workers = _workers(workers)  # checked before anything is written
+def _parallel(workers: int | None, backend: str, address: str | None) -> int | None:
+    """Checks --workers, --backend and --address (before anything is written); the
+    worker count to use (ray without --workers: as many as the cluster schedules)."""
+    check_backend(backend, address)
+    if backend == "ray" and workers is None:
+        return None
+    return _workers(workers)
+
+
+def _execute(
+    plan: RunPlan,
+    cfg: Config,
+    workers: int | None,
+    resume: bool,
+    backend: str = "local",
+    address: str | None = None,
+) -> None:
+    n_workers = _parallel(workers, backend, address)
     prepare_run_dir(plan, cfg, resume=resume, argv=["qd", *sys.argv[1:]])
     total = sum(sum(p.steps for p in t.phases) for t in plan.tasks)
     seeds = [t.seed for t in plan.tasks]
     with RunDisplay(plan.run_dir.name, seeds, total) as display:
-        run_tasks(plan.tasks, n_workers, display)
+        run_tasks(plan.tasks, n_workers, display, backend=backend, address=address)
     typer.echo(f"run {plan.run_dir} complete: {len(seeds)} seeds")
 
 
@@ -124,7 +156,7 @@ def _train(
     run_dir = opts.results / (opts.name or default_run_name(method, name_suffix))
     seeds = seeds_from(opts.seeds, opts.seed_list, cfg.seeds)
     plan = plan_training(cfg, method, run_dir, seeds, modules=modules, from_run=from_run)
-    _execute(plan, cfg, opts.workers, opts.resume)
+    _execute(plan, cfg, opts.workers, opts.resume, opts.backend, opts.address)
 
 
 def pretrain(
@@ -142,6 +174,8 @@ def pretrain(
     results: ResultsOpt = Path("results"),
     resume: ResumeOpt = False,
     checkpoint_every: CkptOpt = None,
+    backend: BackendOpt = "local",
+    address: AddressOpt = None,
 ) -> None:
     """Pretrain single-module agents, each on its own map (bias feature on)."""
     if module != "all" and module not in MODULE_NAMES:
@@ -165,6 +199,8 @@ def train(
     results: ResultsOpt = Path("results"),
     resume: ResumeOpt = False,
     checkpoint_every: CkptOpt = None,
+    backend: BackendOpt = "local",
+    address: AddressOpt = None,
 ) -> None:
     """Train the five-module agent from scratch on deathmatch_practice."""
     _train("train", _Common(**locals()))
@@ -182,6 +218,8 @@ def rotate(
     results: ResultsOpt = Path("results"),
     resume: ResumeOpt = False,
     checkpoint_every: CkptOpt = None,
+    backend: BackendOpt = "local",
+    address: AddressOpt = None,
 ) -> None:
     """Train the five-module agent with task rotation (10 episodes per map, cycling)."""
     _train("rotate", _Common(**locals()))
@@ -205,6 +243,8 @@ def finetune(
     results: ResultsOpt = Path("results"),
     resume: ResumeOpt = False,
     checkpoint_every: CkptOpt = None,
+    backend: BackendOpt = "local",
+    address: AddressOpt = None,
 ) -> None:
     """Finetune pretrained modules together on the full task (or with rotation)."""
     _check_pretrain_run(from_run)
@@ -251,6 +291,8 @@ def evaluate(
         Path | None,
         typer.Option("--record", help="Save each episode as an engine demo (.lmp) in this folder."),
     ] = None,
+    backend: BackendOpt = "local",
+    address: AddressOpt = None,
 ) -> None:
     """Evaluate frozen weights (e.g. `--weights results/<pretrain run>` = pretrained only)."""
     cfg = load_config(config)
@@ -302,7 +344,7 @@ def evaluate(
     # Check every weights file and option before creating anything on disk.
     for t in tasks:
         check_eval_task(t)
-    n_workers = _workers(workers)
+    n_workers = _parallel(workers, backend, address)
     plan = RunPlan(
         run_dir,
         "evaluate",
@@ -317,7 +359,7 @@ def evaluate(
     )
     prepare_run_dir(plan, cfg, resume=False, argv=["qd", *sys.argv[1:]])
     with RunDisplay(run_dir.name, list(files), n * len(files)) as display:
-        run_tasks(tasks, n_workers, display)
+        run_tasks(tasks, n_workers, display, backend=backend, address=address)
 
     df = read_run(run_dir, "evals", columns=["seed", "score"])
     per_seed = df.groupby("seed")["score"].mean()

@@ -17,7 +17,7 @@ import json
 import math
 import re
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -174,6 +174,32 @@ class AgentConfig:
 
 
 @dataclass(frozen=True)
+class ExperimentRun:
+    """One run of an experiment grid: results/<experiment>/<name>/."""
+
+    name: str  # the run's folder name
+    method: str  # one of EXPERIMENT_METHODS
+    seeds: int  # seeds 0..seeds-1
+    steps: int | None  # learning steps (per module for pretrain); None: the method's
+    modules: tuple[str, ...]  # pretrain: the modules to pretrain (default all five)
+    from_run: str | None  # finetune, finetune_rotate: the grid's pretrain run (TOML `from`)
+    weights: str | None  # evaluate: the grid's training run whose weights are evaluated
+    map: str | None  # evaluate: default evaluation.map
+    episodes: int | None  # evaluate: default evaluation.pretrained_only_episodes
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """The `[experiment]` grid run by `qd experiment run`. Not a hyperparameter of any
+    run: it is not part of Config equality nor of a run's run.toml."""
+
+    name: str  # results/<name>/ holds the grid's runs
+    runs: tuple[ExperimentRun, ...]  # in file order; run in dependency order
+    steps_per_s: float  # training steps/s of one pinned worker (qd bench), for estimates
+    eval_episode_steps: int  # assumed length of an evaluation episode, for estimates
+
+
+@dataclass(frozen=True)
 class Config:
     source: str = field(compare=False)  # the file it came from; not part of equality
     seeds: int
@@ -185,6 +211,7 @@ class Config:
     pretrain_maps: dict[str, str]  # module name -> its single-task map
     methods: dict[str, MethodConfig]
     evaluation: EvalConfig
+    experiment: ExperimentConfig | None = field(default=None, compare=False)
 
 
 # --------------------------------------------------------------------------- reading
@@ -476,9 +503,91 @@ def _evaluation(t: _Table, map_names: tuple[str, ...]) -> EvalConfig:
     )
 
 
+EXPERIMENT_METHODS = (*METHOD_NAMES, "evaluate")
+FINETUNE_METHODS = ("finetune", "finetune_rotate")
+_RUN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+
+
+def _run_name(t: _Table, name: str, what: str) -> str:
+    value = t.string(name)
+    if not _RUN_NAME.fullmatch(value):
+        t.fail(name, f"must be a {what} (letters, digits, _ . -), got {value!r}")
+    return value
+
+
+def _experiment_run(t: _Table, seeds: int, map_names: tuple[str, ...]) -> ExperimentRun:
+    t.only("name", "method", "seeds", "steps", "modules", "from", "weights", "map", "episodes")
+    method = t.string("method", choices=EXPERIMENT_METHODS, what="method")
+    allowed = {
+        "steps": method != "evaluate",
+        "modules": method == "pretrain",
+        "from": method in FINETUNE_METHODS,
+        "weights": method == "evaluate",
+        "map": method == "evaluate",
+        "episodes": method == "evaluate",
+    }
+    for key, ok in allowed.items():
+        if key in t.data and not ok:
+            t.fail(key, f"does not apply to method {method!r}")
+    if method in FINETUNE_METHODS and "from" not in t.data:
+        t.fail("from", f"missing: a {method} run starts from the grid's pretrain run")
+    if method == "evaluate" and "weights" not in t.data:
+        t.fail("weights", "missing: an evaluate run names the grid run whose weights it plays")
+    return ExperimentRun(
+        name=_run_name(t, "name", "folder name"),
+        method=method,
+        seeds=t.integer("seeds", lo=1, default=seeds),
+        steps=t.integer("steps", lo=0) if "steps" in t.data else None,
+        modules=t.strings("modules", choices=MODULE_NAMES, what="module", nonempty=True)
+        if "modules" in t.data
+        else MODULE_NAMES,
+        from_run=t.string("from") if "from" in t.data else None,
+        weights=t.string("weights") if "weights" in t.data else None,
+        map=t.string("map", choices=map_names, what="map") if "map" in t.data else None,
+        episodes=t.integer("episodes", lo=1) if "episodes" in t.data else None,
+    )
+
+
+def _experiment(t: _Table, seeds: int, map_names: tuple[str, ...]) -> ExperimentConfig:
+    t.only("name", "seeds", "steps_per_s", "eval_episode_steps", "runs")
+    name = _run_name(t, "name", "folder name")
+    seeds = t.integer("seeds", lo=1, default=seeds)
+    steps_per_s = t.number("steps_per_s", above=0, default=1000.0)
+    eval_episode_steps = t.integer("eval_episode_steps", lo=1, default=500)
+    tables = t.tables("runs")
+    if not tables:
+        t.fail("runs", "must list at least one run ([[experiment.runs]])")
+    runs = [_experiment_run(rt, seeds, map_names) for rt in tables]
+    by_name: dict[str, ExperimentRun] = {}
+    for rt, run in zip(tables, runs, strict=True):
+        if run.name in by_name:
+            rt.fail("name", f"{run.name!r} is listed twice")
+        by_name[run.name] = run
+    for rt, run in zip(tables, runs, strict=True):
+        # What a finetune or evaluate run needs from the run it depends on.
+        key, dep = ("from", run.from_run) if run.from_run else ("weights", run.weights)
+        if dep is None:
+            continue
+        src = by_name.get(dep)
+        if src is None:
+            rt.fail(key, f"no run named {dep!r} in the grid (runs: {', '.join(by_name)})")
+        if key == "from" and src.method != "pretrain":
+            rt.fail(key, f"{dep!r} is a {src.method} run; finetuning starts from a pretrain run")
+        if key == "from" and set(src.modules) != set(MODULE_NAMES):
+            rt.fail(key, f"{dep!r} pretrains only {', '.join(src.modules)}; finetuning needs all")
+        if key == "weights" and src.method == "evaluate":
+            rt.fail(key, f"{dep!r} is an evaluate run: it has no weights")
+        if run.seeds > src.seeds:
+            rt.fail(
+                "seeds",
+                f"{run.seeds} seeds, but {dep!r} has only {src.seeds} (seed k uses its seed k)",
+            )
+    return ExperimentConfig(name, tuple(runs), steps_per_s, eval_episode_steps)
+
+
 _TOP_KEYS = (
     "seeds", "checkpoint_every", "game", "agent", "modules", "maps", "pretrain_maps",
-    "methods", "evaluation", "meta",
+    "methods", "evaluation", "meta", "experiment",
 )  # fmt: skip
 
 
@@ -530,6 +639,9 @@ def config_from_dict(data: dict[str, Any], origin: str, source: str | None = Non
         pretrain_maps=pretrain_maps,
         methods=methods,
         evaluation=_evaluation(top.table("evaluation"), map_names),
+        experiment=_experiment(top.table("experiment"), seeds, map_names)
+        if "experiment" in data
+        else None,
     )
 
 
@@ -738,7 +850,10 @@ def override(cfg: Config, changes: dict[str, object]) -> Config:
             old = getattr(method, sched).steps
             table = data["methods"][name][sched]
             table["steps"] = round(old * new_steps / method.steps) if method.steps else new_steps
-    return config_from_dict(data, origin="overrides", source=cfg.source)
+    new = config_from_dict(data, origin="overrides", source=cfg.source)
+    if new.experiment is None and cfg.experiment is not None:
+        new = replace(new, experiment=cfg.experiment)  # the grid is not in config_to_dict
+    return new
 
 
 def config_fingerprint(cfg: Config, module_names: tuple[str, ...] | list[str]) -> str:

@@ -182,14 +182,26 @@ def display_pairs(pairs: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
     return header, cells
 
 
+# The terminal gets two narrower tables instead of one too wide for 80 columns.
+_SCORE_COLUMNS = ("run", "seeds", "steps/seed", "eval map", "final mean [95% CI]",
+                  "IQM [95% CI]", "max", "best seed")  # fmt: skip
+_BEHAVIOUR_COLUMNS = ("run", "method", "obey " + "/".join(MODULE_NAMES), "episodes")
+
+
 def render_tables(rows: pd.DataFrame, pairs: pd.DataFrame) -> list[Table]:
     header, cells = display_rows(rows)
-    t = Table(title="qd summary: final evaluation (seed = unit)")
-    for i, h in enumerate(header):
-        t.add_column(h, justify="left" if i < 2 or h == "eval map" else "right")
-    for c in cells:
-        t.add_row(*map(Text, c))  # Text, not markup: "run [module]" is not a style tag
-    out = [t]
+    out = []
+    for title, columns in (
+        ("qd summary: final evaluation (seed = unit)", _SCORE_COLUMNS),
+        ("obey rates late in training (last 10% of steps), training episodes", _BEHAVIOUR_COLUMNS),
+    ):
+        t = Table(title=title)
+        keep = [header.index(c) for c in columns]
+        for c in columns:
+            t.add_column(c, justify="left" if c in ("run", "method", "eval map") else "right")
+        for row in cells:
+            t.add_row(*(Text(row[i]) for i in keep))  # Text: "run [module]" is no style tag
+        out.append(t)
     if len(pairs):
         header, cells = display_pairs(pairs)
         p = Table(title="Probability of improvement on final evaluation scores")

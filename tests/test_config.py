@@ -180,13 +180,13 @@ def test_thesis_maps(thesis):
 def test_quick_is_thesis_at_a_tiny_scale(thesis):
     quick = load_config(QUICK)
     assert quick.seeds == 2
-    assert quick.methods["pretrain"].steps == 3000
-    assert quick.methods["train"].steps == quick.methods["rotate"].steps == 6000
-    assert quick.methods["finetune"].steps == 4000
-    assert quick.evaluation.every == 2000 and quick.evaluation.episodes == 3
+    assert quick.methods["pretrain"].steps == 20_000
+    assert quick.methods["train"].steps == quick.methods["rotate"].steps == 20_000
+    assert quick.methods["finetune"].steps == 20_000
+    assert quick.evaluation.every == 5000 and quick.evaluation.episodes == 5
     # alpha has no `steps` in thesis.toml: it anneals over the (smaller) method steps
-    assert quick.methods["train"].alpha == Schedule(0.5, 0.001, 6000)
-    assert quick.methods["train"].epsilon == Schedule(0.3, 0.01, 5000)
+    assert quick.methods["train"].alpha == Schedule(0.5, 0.001, 20_000)
+    assert quick.methods["train"].epsilon == Schedule(0.3, 0.01, 16_667)
     # merged from the base: the agent, the modules and the maps cannot drift
     assert quick.game == thesis.game and quick.agent == thesis.agent
     assert quick.modules == thesis.modules and quick.maps == thesis.maps
@@ -545,7 +545,7 @@ def test_cli_show_prints_the_thesis_numbers(monkeypatch):
 def test_cli_show_one_method(monkeypatch):
     result = runner.invoke(app, ["config", "show", "--config", str(QUICK), "--method", "pretrain"])
     assert result.exit_code == 0, result.output
-    assert "3,000" in result.output and "each module's pretrain map" in result.output
+    assert "20,000" in result.output and "each module's pretrain map" in result.output
     assert "navigation_practice" in result.output and "validation" in result.output
     assert "deathmatch_practice" not in result.output  # pretraining never plays it
     assert "finetune" not in result.output

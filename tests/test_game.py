@@ -12,8 +12,8 @@ import pytest
 
 from qdcli.config import MODULE_NAMES, MapConfig, ScoreRule, load_config
 from qdcli.game import GameSession, RaySpec, episode_seed
-from qdcli.mapsource import load_source
 from qdcli.maps import build_source
+from qdcli.mapsource import load_source
 from qdcli.modules import build_modules, step_events
 from qdcli.observation import Kind
 
@@ -78,9 +78,15 @@ def probe_map(tmp_path: Path, text: str, name: str, **rules) -> MapConfig:
     src.write_text(text)
     wad = tmp_path / f"{name}.wad"
     wad.write_bytes(build_source(load_source(src)))
-    defaults = dict(name=name, wad=str(wad), lump="MAP01", timeout=2100,
-                    ends_on=("death", "timeout"), score=ScoreRule(items=10.0),
-                    purpose="probe")
+    defaults = dict(
+        name=name,
+        wad=str(wad),
+        lump="MAP01",
+        timeout=2100,
+        ends_on=("death", "timeout"),
+        score=ScoreRule(items=10.0),
+        purpose="probe",
+    )
     defaults.update(rules)
     return MapConfig(**defaults)
 
@@ -98,8 +104,10 @@ def test_observation_has_the_player_state_and_what_is_on_screen(probe):
     kinds = sorted(Kind(k).name for k in obs.objects.kind)
     # The green armor is behind the pillar: not seen. The weapon sprite is never an object.
     assert kinds == ["MEDIKIT", "SHELLBOX"]
-    by_kind = {Kind(k): (d, b) for k, d, b in zip(obs.objects.kind, obs.objects.distance,
-                                                   obs.objects.bearing, strict=True)}
+    by_kind = {
+        Kind(k): (d, b)
+        for k, d, b in zip(obs.objects.kind, obs.objects.distance, obs.objects.bearing, strict=True)
+    }
     d, b = by_kind[Kind.MEDIKIT]
     assert d == pytest.approx(160, abs=1) and b == pytest.approx(0, abs=1)
     d, b = by_kind[Kind.SHELLBOX]
@@ -112,8 +120,9 @@ def test_observation_has_the_player_state_and_what_is_on_screen(probe):
 
 def test_an_object_behind_a_wall_is_not_seen_but_one_in_view_is_in_the_right_bin(probe):
     obs = probe.new_episode(1)
-    shooting, health, armor = build_modules(CFG.modules, ("shooting", "health", "armor"),
-                                            CFG.game.fov, False)
+    shooting, health, armor = build_modules(
+        CFG.modules, ("shooting", "health", "armor"), CFG.game.fov, False
+    )
     assert armor.features(obs).size == 0  # green armor hidden by the pillar
     grid = CFG.modules["health"].grid
     # Straight ahead = the middle angle bin; 160 units = distance bin floor(160 / bin width).
@@ -143,10 +152,16 @@ def test_walking_into_a_medikit_rewards_the_health_module_exactly_once(probe):
 
 
 def test_killing_an_imp_rewards_the_shooting_module_only(tmp_path):
-    map_cfg = probe_map(tmp_path, IMP_ROOM, "imp", ends_on=("all_enemies", "timeout"),
-                        score=ScoreRule(kills=100.0, shots=-10.0))
-    modules = build_modules(CFG.modules, ("ammo", "health", "armor", "shooting"),
-                            CFG.game.fov, False)
+    map_cfg = probe_map(
+        tmp_path,
+        IMP_ROOM,
+        "imp",
+        ends_on=("all_enemies", "timeout"),
+        score=ScoreRule(kills=100.0, shots=-10.0),
+    )
+    modules = build_modules(
+        CFG.modules, ("ammo", "health", "armor", "shooting"), CFG.game.fov, False
+    )
     with GameSession(map_cfg, CFG.game) as s:
         obs = s.new_episode(3)
         for m in modules:

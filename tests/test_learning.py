@@ -15,11 +15,30 @@ from qdcli.logs import read_run
 
 
 def pretrain(tmp_path, module: str, steps: int):
-    result = CliRunner().invoke(app, [
-        "pretrain", "--module", module, "--config", "experiments/quick.toml",
-        "--seeds", "2", "--steps", str(steps), "--eval-every", "0", "--eval-episodes", "20",
-        "--results", str(tmp_path), "--name", module, "--workers", "2",
-    ])
+    result = CliRunner().invoke(
+        app,
+        [
+            "pretrain",
+            "--module",
+            module,
+            "--config",
+            "experiments/quick.toml",
+            "--seeds",
+            "2",
+            "--steps",
+            str(steps),
+            "--eval-every",
+            "0",
+            "--eval-episodes",
+            "20",
+            "--results",
+            str(tmp_path),
+            "--name",
+            module,
+            "--workers",
+            "2",
+        ],
+    )
     assert result.exit_code == 0, result.output
     evals = read_run(tmp_path / module, "evals")
     assert (evals.groupby(["seed", "eval_index"]).size() == 20).all()

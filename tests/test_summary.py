@@ -119,7 +119,9 @@ def test_renderers(tmp_path):
     assert lines[0].startswith("| run | method | seeds |") and lines[1].startswith("| --- |")
     assert "200.0 [" in md and "| a | b | 1.00 [1.00, 1.00] |" in md
     tables = summary.render_tables(rows, pairs)
-    assert len(tables) == 2 and tables[0].row_count == 2 and tables[1].row_count == 1
+    # Scores, behaviour (obey rates), pairs: each table narrow enough for a terminal.
+    assert [t.row_count for t in tables] == [2, 2, 1]
+    assert [c.header for c in tables[1].columns][-1] == "episodes"
 
 
 def test_summary_errors(tmp_path):

@@ -1,0 +1,322 @@
+"""Experiment grids: every run of an `[experiment]` section, planned, checked and run.
+
+A grid (config.ExperimentConfig) names runs: pretrain, train, rotate, finetune and
+finetune_rotate runs (the last two `from` a pretrain run of the grid) and evaluate runs
+(the frozen `weights` of a grid run, e.g. the pretrained-only line). `plan_grid` turns
+the file plus command-line overrides into `GridRun`s in dependency order, each with its
+own resolved Config and folder `results/<experiment>/<run>/`; `grid_status` reads what
+is on disk (per seed: done, running = a checkpoint but unfinished, or missing);
+`run_grid` runs what is not complete, in order, through `parallel.run_tasks`, with the
+same run directories, run.toml and checks as the single-run commands.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from qdcli.checkpoint import load_checkpoint
+from qdcli.config import Config, ExperimentConfig, ExperimentRun, dump_config, load_config, override
+from qdcli.errors import QdError
+from qdcli.logs import EVALS, log_path, seed_dir
+from qdcli.runner import EvalTask, check_eval_task
+from qdcli.runs import RunPlan, method_phases, plan_training, read_run_toml
+
+SEED_STATES = ("done", "running", "missing")
+
+
+@dataclass(frozen=True)
+class Overrides:
+    """Command-line changes applied to every run of the grid (None: the file's)."""
+
+    seeds: int | None = None
+    steps: int | None = None  # training runs; per module for pretrain
+    eval_every: int | None = None
+    eval_episodes: int | None = None
+    episodes: int | None = None  # evaluate runs
+    checkpoint_every: int | None = None
+
+
+@dataclass(frozen=True)
+class GridRun:
+    spec: ExperimentRun
+    run_dir: Path
+    config: Config  # this run's resolved config (what its run.toml holds)
+    seeds: tuple[int, ...]
+    depends_on: str | None  # the grid run it starts from (finetune) or plays (evaluate)
+    steps_per_seed: int  # learning steps per seed, all phases (0 for evaluate)
+    eval_episodes_per_seed: int  # evaluation episodes per seed, all evaluations
+    map: str | None = None  # evaluate: the map played
+    episodes: int | None = None  # evaluate: episodes per seed
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def method(self) -> str:
+        return self.spec.method
+
+
+@dataclass(frozen=True)
+class Grid:
+    source: Path
+    experiment: ExperimentConfig
+    root: Path  # results/<experiment name>
+    runs: tuple[GridRun, ...]  # dependency order
+
+
+@dataclass(frozen=True)
+class RunStatus:
+    run: GridRun
+    seeds: dict[int, str]  # seed -> one of SEED_STATES
+    steps_done: int  # learning steps in the checkpoints (training runs)
+    exists: bool  # run.toml is there
+    conflict: str | None  # why the folder on disk is not this run (config or method differ)
+
+    def count(self, state: str) -> int:
+        return sum(s == state for s in self.seeds.values())
+
+    @property
+    def state(self) -> str:
+        """missing (no run), done (every seed finished), partial, or conflict."""
+        if self.conflict:
+            return "conflict"
+        if not self.exists:
+            return "missing"
+        return "done" if self.count("done") == len(self.seeds) else "partial"
+
+
+# ------------------------------------------------------------------------------ plan
+
+
+def load_grid_config(path: Path) -> Config:
+    cfg = load_config(path)
+    if cfg.experiment is None:
+        raise QdError(f"{path}: has no [experiment] section (see experiments/thesis.toml)")
+    return cfg
+
+
+def _evals_per_phase(steps: int, every: int) -> int:
+    """Evaluations of one phase: before training, every `every` steps, and at the end
+    (as runner._Seed._evals_due counts them)."""
+    if every <= 0:
+        return 2
+    return 1 + steps // every + (1 if steps % every else 0)
+
+
+def _order(runs: list[ExperimentRun]) -> list[ExperimentRun]:
+    """Dependency order, file order within a level (dependencies are validated acyclic:
+    only pretrain and training runs can be depended on)."""
+    by_name = {r.name: r for r in runs}
+
+    def depth(r: ExperimentRun) -> int:
+        dep = r.from_run or r.weights
+        return 0 if dep is None else 1 + depth(by_name[dep])
+
+    return sorted(runs, key=depth)
+
+
+def plan_grid(path: Path, results: Path, overrides: Overrides = Overrides()) -> Grid:
+    """The grid of `path` (a config with an [experiment] section) as runs to do."""
+    cfg = load_grid_config(path)
+    exp = cfg.experiment
+    assert exp is not None
+    o = overrides
+    for flag, value, lo in (
+        ("--seeds", o.seeds, 1),
+        ("--steps", o.steps, 0),
+        ("--eval-every", o.eval_every, 0),
+        ("--eval-episodes", o.eval_episodes, 0),
+        ("--episodes", o.episodes, 1),
+        ("--checkpoint-every", o.checkpoint_every, 1),
+    ):
+        if value is not None and value < lo:
+            raise QdError(f"{flag}: must be >= {lo}, got {value}")
+    root = results / exp.name
+    runs = []
+    for spec in _order(list(exp.runs)):
+        n_seeds = o.seeds or spec.seeds
+        changes: dict[str, object] = {"seeds": n_seeds}
+        steps = o.steps if o.steps is not None else spec.steps
+        if steps is not None and spec.method != "evaluate":
+            changes[f"methods.{spec.method}.steps"] = steps
+        if o.eval_every is not None:
+            changes["evaluation.every"] = o.eval_every
+        if o.eval_episodes is not None:
+            changes["evaluation.episodes"] = o.eval_episodes
+        if o.checkpoint_every is not None:
+            changes["checkpoint_every"] = o.checkpoint_every
+        run_cfg = override(cfg, changes)
+        ev = run_cfg.evaluation
+        if spec.method == "evaluate":
+            episodes = o.episodes or spec.episodes or ev.pretrained_only_episodes
+            runs.append(
+                GridRun(
+                    spec,
+                    root / spec.name,
+                    run_cfg,
+                    tuple(range(n_seeds)),
+                    spec.weights,
+                    0,
+                    episodes,
+                    map=spec.map or ev.map,
+                    episodes=episodes,
+                )
+            )
+            continue
+        phases = method_phases(run_cfg, spec.method, spec.modules)
+        runs.append(
+            GridRun(
+                spec,
+                root / spec.name,
+                run_cfg,
+                tuple(range(n_seeds)),
+                spec.from_run,
+                sum(p.steps for p in phases),
+                sum(_evals_per_phase(p.steps, ev.every) for p in phases) * ev.episodes,
+            )
+        )
+    by_name = {r.name: r for r in runs}
+    for r in runs:
+        dep = by_name.get(r.depends_on) if r.depends_on else None
+        if dep is not None and len(r.seeds) > len(dep.seeds):
+            raise QdError(
+                f"--seeds: run {r.name!r} would need {len(r.seeds)} seeds of {dep.name!r}, "
+                f"which has {len(dep.seeds)}"
+            )
+    return Grid(Path(path), exp, root, tuple(runs))
+
+
+def estimate_s(run: GridRun, workers: int, steps_per_s: float, eval_episode_steps: int) -> float:
+    """Seconds for the whole run: waves of `workers` seeds, each seed's learning steps
+    plus its evaluation episodes at `eval_episode_steps` steps each, at `steps_per_s`."""
+    per_seed = run.steps_per_seed + run.eval_episodes_per_seed * eval_episode_steps
+    waves = math.ceil(len(run.seeds) / max(1, workers))
+    return waves * per_seed / steps_per_s
+
+
+# ---------------------------------------------------------------------------- status
+
+
+def seed_state(run: GridRun, seed: int) -> tuple[str, int]:
+    """(done | running | missing, learning steps checkpointed) of one seed on disk.
+    "running" = a checkpoint but not finished: running now, or interrupted."""
+    if run.method == "evaluate":
+        done = log_path(run.run_dir, seed, EVALS).is_file()
+        return ("done" if done else "missing"), 0
+    folder = seed_dir(run.run_dir, seed)
+    ckpt = load_checkpoint(folder / "checkpoint.pkl")
+    if ckpt is None:
+        return "missing", 0
+    if ckpt.get("done") and (folder / "weights.npz").is_file():
+        return "done", run.steps_per_seed
+    return "running", int(ckpt.get("total_step", 0))
+
+
+def _conflict(run: GridRun) -> str | None:
+    stored = read_run_toml(run.run_dir)
+    method = stored.get("run", {}).get("method")
+    if method != run.method:
+        return f"holds a {method!r} run, the grid says {run.method!r}"
+    if stored.get("config") != tomllib.loads(dump_config(run.config)):
+        return "was made with a different config (or --seeds/--steps/... overrides)"
+    return None
+
+
+def run_status(run: GridRun) -> RunStatus:
+    exists = (run.run_dir / "run.toml").is_file()
+    conflict = _conflict(run) if exists else None
+    if not exists and run.run_dir.exists() and any(run.run_dir.iterdir()):
+        conflict = "exists but has no run.toml"
+    seeds, steps = {}, 0
+    for s in run.seeds:
+        state, done_steps = seed_state(run, s) if exists else ("missing", 0)
+        seeds[s] = state
+        steps += done_steps
+    return RunStatus(run, seeds, steps, exists, conflict)
+
+
+def grid_status(grid: Grid) -> list[RunStatus]:
+    return [run_status(r) for r in grid.runs]
+
+
+# ------------------------------------------------------------------------------- run
+
+
+def run_plan(grid: Grid, run: GridRun) -> RunPlan:
+    """The RunPlan of one grid run; its dependency must be complete by now."""
+    by_name = {r.name: r for r in grid.runs}
+    dep = by_name[run.depends_on].run_dir if run.depends_on else None
+    if run.method != "evaluate":
+        return plan_training(
+            run.config, run.method, run.run_dir, run.seeds, modules=run.spec.modules, from_run=dep
+        )
+    assert dep is not None and run.map is not None and run.episodes is not None
+    cfg = run.config
+    tasks = []
+    for s in run.seeds:
+        weights = seed_dir(dep, s) / "weights.npz"
+        if not weights.is_file():
+            raise QdError(f"{run.name}: {dep} has no finished seed {s} ({weights} is missing)")
+        task = EvalTask(
+            run_dir=run.run_dir,
+            run=run.run_dir.name,
+            seed=s,
+            config=cfg,
+            weights=weights,
+            map=cfg.maps[run.map],
+            episodes=run.episodes,
+            epsilon=cfg.evaluation.epsilon,
+        )
+        check_eval_task(task)
+        tasks.append(task)
+    meta = {
+        "weights": str(dep),
+        "map": run.map,
+        "episodes": run.episodes,
+        "epsilon": cfg.evaluation.epsilon,
+        "seeds": list(run.seeds),
+    }
+    return RunPlan(run.run_dir, "evaluate", tuple(tasks), meta)  # type: ignore[arg-type]
+
+
+def check_grid(statuses: list[RunStatus], resume: bool) -> None:
+    """Refuse, before anything runs, a folder that is not the grid's run, or a partial
+    run without --resume."""
+    for st in statuses:
+        if st.conflict:
+            raise QdError(f"{st.run.run_dir}: {st.conflict}; move it away or use another --results")
+        if st.state == "partial" and not resume:
+            raise QdError(
+                f"{st.run.run_dir}: partial run ({st.count('done')}/{len(st.seeds)} seeds "
+                "finished); continue it with --resume"
+            )
+
+
+RunFn = Callable[[RunPlan, Config, bool], None]
+
+
+def run_grid(grid: Grid, execute: RunFn, *, resume: bool, echo: Callable[[str], None]) -> None:
+    """Run every incomplete run of the grid in order. `execute(plan, config, resume)`
+    prepares the run directory and runs the plan's tasks (the CLI passes one with its
+    backend and display). Complete runs are skipped, partial ones resumed."""
+    statuses = grid_status(grid)
+    check_grid(statuses, resume)
+    for st in statuses:
+        run = st.run
+        if st.state == "done":
+            echo(f"{run.name}: complete ({len(run.seeds)} seeds), skipped")
+            continue
+        plan = run_plan(grid, run)
+        execute(plan, run.config, st.exists)
+        after = run_status(run)
+        if after.state != "done":  # run_tasks raises on failure; this guards the rest
+            raise QdError(f"{run.run_dir}: not complete after running ({after.seeds})")
+
+
+def grid_run_dirs(grid: Grid) -> list[Path]:
+    return [r.run_dir for r in grid.runs]

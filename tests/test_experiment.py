@@ -1,0 +1,255 @@
+"""`qd experiment`: grid parsing and validation, a tiny grid end to end, skip, resume, status."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from qdcli.checkpoint import load_checkpoint, save_checkpoint
+from qdcli.cli import app
+from qdcli.cli_experiment import register
+from qdcli.config import dump_config, load_config
+from qdcli.errors import QdError
+from qdcli.experiment import Overrides, grid_status, plan_grid
+
+REPO = Path(__file__).resolve().parent.parent
+QUICK = REPO / "experiments" / "quick.toml"
+THESIS = REPO / "experiments" / "thesis.toml"
+runner = CliRunner()
+
+if not any(g.name == "experiment" for g in app.registered_groups):
+    register(app)  # until qdcli/cli.py registers it itself
+
+
+def qd(*args) -> tuple[int, str]:
+    result = runner.invoke(app, [str(a) for a in args])
+    return result.exit_code, result.output
+
+
+SHAPE = [
+    ("pretrain", "pretrain", None),
+    ("train", "train", None),
+    ("rotate", "rotate", None),
+    ("finetune", "finetune", "pretrain"),
+    ("finetune_rotate", "finetune_rotate", "pretrain"),
+    ("pretrained_only", "evaluate", "pretrain"),
+]
+
+
+@pytest.mark.parametrize(("path", "name", "seeds"), [(THESIS, "thesis", 20), (QUICK, "quick", 2)])
+def test_the_shipped_grids_have_the_thesis_shape(path, name, seeds, tmp_path):
+    exp = load_config(path).experiment
+    assert exp.name == name
+    assert [(r.name, r.method, r.from_run or r.weights) for r in exp.runs] == SHAPE
+    assert {r.seeds for r in exp.runs} == {seeds}
+    grid = plan_grid(path, tmp_path)
+    assert grid.root == tmp_path / name
+    assert [r.run_dir.name for r in grid.runs] == [n for n, _, _ in SHAPE]
+
+
+def test_the_quick_grid_plans_the_quick_budgets(tmp_path):
+    runs = {r.name: r for r in plan_grid(QUICK, tmp_path).runs}
+    assert runs["pretrain"].steps_per_seed == 5 * 20_000
+    assert runs["train"].steps_per_seed == runs["rotate"].steps_per_seed == 20_000
+    assert runs["finetune"].steps_per_seed == 20_000
+    # Evaluations at 0, 5000, 10000, 15000 and the end (20000) per module, 5 episodes each.
+    assert runs["pretrain"].eval_episodes_per_seed == 5 * 5 * 5
+    assert runs["train"].eval_episodes_per_seed == 5 * 5
+    assert runs["pretrained_only"].episodes == 10 and runs["pretrained_only"].map == "validation"
+    assert runs["train"].config.seeds == 2
+    # --steps overrides every training run; pretrain counts it per module.
+    small = {r.name: r for r in plan_grid(QUICK, tmp_path, Overrides(steps=100)).runs}
+    assert small["pretrain"].steps_per_seed == 500 and small["finetune"].steps_per_seed == 100
+
+
+def _grid_file(tmp_path: Path, runs: str, name: str = "g") -> Path:
+    path = tmp_path / f"{name}.toml"
+    path.write_text(f'base = "{QUICK}"\n[experiment]\nname = "{name}"\n{runs}')
+    return path
+
+
+PRETRAIN = '[[experiment.runs]]\nname = "pre"\nmethod = "pretrain"\n'
+
+
+@pytest.mark.parametrize(
+    ("runs", "message"),
+    [
+        (
+            '[[experiment.runs]]\nname = "x"\nmethod = "finetuning"\n',
+            "experiment.runs[0].method: unknown method 'finetuning' (known: pretrain, train, "
+            "rotate, finetune, finetune_rotate, evaluate)",
+        ),
+        (
+            '[[experiment.runs]]\nname = "ft"\nmethod = "finetune"\n',
+            "experiment.runs[0].from: missing: a finetune run starts from the grid's pretrain run",
+        ),
+        (
+            PRETRAIN + '[[experiment.runs]]\nname = "ft"\nmethod = "finetune"\nfrom = "pree"\n',
+            "experiment.runs[1].from: no run named 'pree' in the grid (runs: pre, ft)",
+        ),
+        (
+            '[[experiment.runs]]\nname = "t"\nmethod = "train"\n'
+            '[[experiment.runs]]\nname = "ft"\nmethod = "finetune"\nfrom = "t"\n',
+            "experiment.runs[1].from: 't' is a train run; finetuning starts from a pretrain run",
+        ),
+        (
+            PRETRAIN + '[[experiment.runs]]\nname = "e"\nmethod = "evaluate"\n',
+            "experiment.runs[1].weights: missing: an evaluate run names the grid run",
+        ),
+        (
+            PRETRAIN + '[[experiment.runs]]\nname = "e"\nmethod = "evaluate"\n'
+            'weights = "pre"\nsteps = 10\n',
+            "experiment.runs[1].steps: does not apply to method 'evaluate'",
+        ),
+        (
+            PRETRAIN + '[[experiment.runs]]\nname = "pre"\nmethod = "train"\n',
+            "experiment.runs[1].name: 'pre' is listed twice",
+        ),
+        (
+            PRETRAIN + '[[experiment.runs]]\nname = "ft"\nmethod = "finetune"\n'
+            'from = "pre"\nseeds = 3\n',
+            "experiment.runs[1].seeds: 3 seeds, but 'pre' has only 2",
+        ),
+        ("runs = []\n", "experiment.runs: must list at least one run"),
+    ],
+)
+def test_a_bad_grid_is_one_error_line(tmp_path, runs, message):
+    path = _grid_file(tmp_path, runs)
+    with pytest.raises(QdError) as err:
+        load_config(path)
+    assert str(err.value).startswith(f"{path}: {message}")
+    assert "\n" not in str(err.value)
+    code, out = qd("experiment", "status", path, "--results", tmp_path)
+    assert code == 2 and out.strip() == f"qd: error: {err.value}"
+
+
+def test_a_config_without_a_grid_is_refused(tmp_path):
+    path = tmp_path / "plain.toml"
+    path.write_text(dump_config(load_config(QUICK)))  # the resolved config has no grid
+    code, out = qd("experiment", "status", path)
+    assert code == 2
+    assert out.strip() == (
+        f"qd: error: {path}: has no [experiment] section (see experiments/thesis.toml)"
+    )
+
+
+# A tiny grid of the thesis's shape (rotate left out): short map timeouts so that every
+# episode ends within 100 steps, a few hundred steps per run.
+TINY = f"""
+base = "{QUICK}"
+checkpoint_every = 100
+[maps.health_gathering]
+timeout = 300
+[maps.ammo_gathering]
+timeout = 300
+[maps.armor_gathering]
+timeout = 300
+[maps.shooting_practice]
+timeout = 300
+[maps.navigation_practice]
+timeout = 300
+[maps.deathmatch_practice]
+timeout = 300
+[maps.validation]
+timeout = 300
+
+[experiment]
+name = "tiny"
+[[experiment.runs]]
+name = "pretrain"
+method = "pretrain"
+[[experiment.runs]]
+name = "finetune"
+method = "finetune"
+from = "pretrain"
+[[experiment.runs]]
+name = "train"
+method = "train"
+[[experiment.runs]]
+name = "pretrained_only"
+method = "evaluate"
+weights = "pretrain"
+"""
+OPTS = ("--steps", "200", "--eval-every", "0", "--eval-episodes", "1", "--episodes", "2")
+
+
+def _status(path: Path, results: Path) -> dict[str, tuple[str, dict[int, str]]]:
+    grid = plan_grid(path, results, Overrides(steps=200, eval_every=0, eval_episodes=1, episodes=2))
+    return {st.run.name: (st.state, st.seeds) for st in grid_status(grid)}
+
+
+def test_a_tiny_grid_runs_end_to_end_skips_and_resumes(tmp_path):
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY)
+    results = tmp_path / "results"
+    names = ["pretrain", "train", "finetune", "pretrained_only"]  # dependency order
+    assert _status(path, results) == {n: ("missing", {0: "missing", 1: "missing"}) for n in names}
+
+    code, out = qd("experiment", "run", path, "--results", results, "--workers", "2", *OPTS)
+    assert code == 0, out
+    assert "estimated" in out and "2 cores available" in out
+    # Pretrain first, finetune and the pretrained-only evaluation after it.
+    order = [out.index(f"run {results / 'tiny' / n} complete") for n in names]
+    assert order == sorted(order)
+    root = results / "tiny"
+    assert sorted(p.name for p in root.iterdir()) == sorted(
+        [*names, "figures", "summary.csv", "summary.md"]
+    )
+    assert _status(path, results) == {n: ("done", {0: "done", 1: "done"}) for n in names}
+    eps = pd.read_parquet(root / "finetune" / "seed=0" / "episodes.parquet")
+    assert eps.step_end.max() == 200 and (eps.steps <= 100).all()
+    assert eps.epsilon.iloc[0] == pytest.approx(0.1)  # the finetune schedule's start
+    evals = pd.read_parquet(root / "pretrained_only" / "seed=1" / "evals.parquet")
+    assert len(evals) == 2 and set(evals["map"]) == {"validation"}
+    pre = pd.read_parquet(root / "pretrain" / "seed=0" / "episodes.parquet")
+    assert list(dict.fromkeys(pre.phase)) == ["ammo", "health", "armor", "shooting", "exploration"]
+    summary = pd.read_csv(root / "summary.csv")
+    assert {"finetune", "train", "pretrained_only"} <= set(summary["run"])
+    assert list((root / "figures").glob("validation.png"))
+
+    # A second invocation skips every complete run and changes no log.
+    logs = {p: p.stat().st_mtime_ns for p in root.glob("*/seed=*/*.parquet")}
+    code, out = qd("experiment", "run", path, "--results", results, *OPTS)
+    assert code == 0, out
+    assert all(f"{n}: complete (2 seeds), skipped" in out for n in names)
+    assert {p: p.stat().st_mtime_ns for p in root.glob("*/seed=*/*.parquet")} == logs
+
+    # Make train partial: seed 1 interrupted (a checkpoint, not done), finetune's seed 1 gone.
+    ckpt_path = root / "train" / "seed=1" / "checkpoint.pkl"
+    ckpt = load_checkpoint(ckpt_path)
+    save_checkpoint(ckpt_path, {**{k: v for k, v in ckpt.items() if k != "format"}, "done": False})
+    (root / "train" / "seed=1" / "weights.npz").unlink()
+    for f in (root / "finetune" / "seed=1").iterdir():
+        f.unlink()
+    (root / "finetune" / "seed=1").rmdir()
+    status = _status(path, results)
+    assert status["train"] == ("partial", {0: "done", 1: "running"})
+    assert status["finetune"] == ("partial", {0: "done", 1: "missing"})
+    assert status["pretrain"][0] == "done"
+    code, out = qd("experiment", "status", path, "--results", results, *OPTS)
+    assert code == 0
+    rows = {}
+    for line in out.splitlines():
+        cells = [c.strip() for c in line.split("│")[1:-1]]
+        if cells and cells[0] in names:
+            rows[cells[0]] = cells[1:7]
+    # method, state, done, running, missing, steps
+    assert rows["train"] == ["train", "partial", "1", "1", "0", "400/400"]
+    assert rows["finetune"] == ["finetune", "partial", "1", "0", "1", "200/400"]
+    assert rows["pretrain"][1:5] == ["done", "2", "0", "0"]
+
+    code, out = qd("experiment", "run", path, "--results", results, *OPTS)
+    assert code == 2
+    assert "partial run (1/2 seeds finished); continue it with --resume" in out
+    code, out = qd("experiment", "run", path, "--results", results, "--resume", *OPTS)
+    assert code == 0, out
+    assert _status(path, results) == {n: ("done", {0: "done", 1: "done"}) for n in names}
+    again = pd.read_parquet(root / "finetune" / "seed=1" / "episodes.parquet")
+    assert again.step_end.max() == 200
+
+    # Other overrides than the runs on disk were made with: refused, nothing touched.
+    code, out = qd("experiment", "run", path, "--results", results, "--steps", "300")
+    assert code == 2 and "was made with a different config" in out

@@ -1,0 +1,192 @@
+"""Backends: local pool and Ray give the same logs; a killed worker resumes from its
+checkpoint on both; core slots; worker scaling of `qd bench`."""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from qdcli import parallel
+from qdcli.bench import parse_workers, run_scaling
+from qdcli.cli import app
+from qdcli.config import load_config
+from qdcli.errors import QdError
+from qdcli.logs import WALL_CLOCK_COLUMNS, read_run
+from qdcli.weights import load_weights
+
+REPO = Path(__file__).resolve().parent.parent
+runner = CliRunner()
+
+# Short map timeouts (tics): every episode ends within 100 steps, so evaluations on
+# validation stay cheap and a run of a few hundred steps has several episodes.
+TINY = f"""
+base = "{REPO / "experiments" / "quick.toml"}"
+checkpoint_every = 200
+[maps.deathmatch_practice]
+timeout = 300
+[maps.validation]
+timeout = 300
+"""
+ARGS = ("--seeds", "2", "--steps", "1200", "--eval-every", "600", "--eval-episodes", "1")
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("cfg") / "tiny.toml"
+    path.write_text(TINY)
+    return path
+
+
+@pytest.fixture(scope="module")
+def ray_instance():
+    """One local Ray instance (2 CPUs) for the whole module: start-up costs seconds."""
+    ray = pytest.importorskip("ray")
+    ray.init(
+        num_cpus=2,
+        include_dashboard=False,
+        log_to_driver=False,
+        logging_level="ERROR",
+        object_store_memory=100 * 1024**2,
+    )
+    yield ray
+    ray.shutdown()
+
+
+def train(cfg: Path, results: Path, name: str, *extra: str) -> Path:
+    args = ["train", "--config", cfg, "--results", results, "--name", name, *ARGS, *extra]
+    result = runner.invoke(app, [str(a) for a in args])
+    assert result.exit_code == 0, result.output
+    return results / name
+
+
+def frames(run_dir: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    drop = [*WALL_CLOCK_COLUMNS, "run"]
+    eps = read_run(run_dir, "episodes").drop(columns=drop)
+    evs = read_run(run_dir, "evals").drop(columns=drop)
+    return eps, evs
+
+
+def assert_same_run(a: Path, b: Path) -> None:
+    ea, va = frames(a)
+    eb, vb = frames(b)
+    pd.testing.assert_frame_equal(ea, eb)
+    pd.testing.assert_frame_equal(va, vb)
+    for wa in sorted(a.glob("seed=*/weights.npz")):
+        fa, fb = load_weights(wa), load_weights(b / wa.parent.name / "weights.npz")
+        for name, m in fa.modules.items():
+            np.testing.assert_array_equal(m.weights, fb.modules[name].weights)
+
+
+@pytest.fixture(scope="module")
+def reference(tiny, tmp_path_factory) -> Path:
+    """2 seeds on the local backend, uninterrupted."""
+    return train(tiny, tmp_path_factory.mktemp("ref"), "ref", "--workers", "2")
+
+
+def test_the_reference_run_is_a_real_run(reference):
+    eps, evs = frames(reference)
+    assert set(eps.seed) == {0, 1}
+    assert eps.groupby("seed").step_end.max().tolist() == [1200, 1200]
+    assert (eps.steps <= 100).all()  # the 300-tic timeout: 100 steps per episode at most
+    assert sorted(set(evs.train_step)) == [0, 600, 1200]
+    assert len(evs) == 2 * 3
+
+
+def test_ray_gives_the_same_logs_and_weights_as_local(ray_instance, reference, tiny, tmp_path):
+    run = train(tiny, tmp_path, "ray", "--backend", "ray")
+    assert sorted(p.name for p in run.iterdir()) == ["run.toml", "seed=0", "seed=1"]
+    assert_same_run(reference, run)
+    eps, _ = frames(run)
+    assert len(eps) == len(frames(reference)[0]) >= 2 * 12  # several episodes per seed
+
+
+def _resumed_step(run: Path, seed: int) -> int:
+    """The step of the checkpoint a worker resumed from (events.log of the seed)."""
+    text = (run / f"seed={seed}" / "events.log").read_text()
+    found = re.findall(r"resuming from checkpoint at step (\d+)", text)
+    assert found, text
+    return int(found[0])
+
+
+@pytest.mark.parametrize("backend", ["local", "ray"])
+def test_a_killed_worker_resumes_from_its_checkpoint(
+    backend, request, reference, tiny, tmp_path, monkeypatch
+):
+    if backend == "ray":
+        request.getfixturevalue("ray_instance")
+    flag = tmp_path / "killed"
+    # The worker running seed 1 SIGKILLs itself once, at its first report past step 700.
+    monkeypatch.setenv(parallel.FAULT_ENV, f"1:700:{flag}")
+    run = train(tiny, tmp_path, "cut", "--backend", backend, "--workers", "2")
+    assert flag.exists(), "the worker was not killed"
+    step = _resumed_step(run, 1)
+    # From its last checkpoint (one every 200 steps), not from step 0.
+    assert 200 <= step <= 700
+    assert_same_run(reference, run)  # nothing lost, nothing duplicated
+    # The dead worker's engine did not outlive it (a retry's worker reaps it).
+    assert parallel.reap_orphan_engines() == 0
+
+
+def test_ray_missing_is_one_clear_line(tiny, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+    args = ["train", "--config", tiny, "--results", tmp_path, "--name", "x", *ARGS]
+    result = runner.invoke(app, [str(a) for a in [*args, "--backend", "ray"]])
+    assert result.exit_code == 2
+    assert result.output.strip() == f"qd: error: {parallel.RAY_MISSING}"
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (("--backend", "dask"), "--backend: expected one of local, ray, got 'dask'"),
+        (("--address", "auto"), "--address only applies with --backend ray"),
+    ],
+)
+def test_bad_backend_options_are_refused_before_anything_is_written(tiny, tmp_path, extra, message):
+    args = ["train", "--config", tiny, "--results", tmp_path, "--name", "x", *ARGS, *extra]
+    result = runner.invoke(app, [str(a) for a in args])
+    assert result.exit_code == 2
+    assert result.output.strip() == f"qd: error: {message}"
+    assert not (tmp_path / "x").exists()
+
+
+def test_core_slots_are_exclusive_and_released(tmp_path, monkeypatch):
+    monkeypatch.setattr(parallel, "core_slot_dir", lambda: tmp_path)
+    cores = parallel.available_cores()
+    before = os.sched_getaffinity(0)
+    with parallel.core_slot(cores[:2]) as a:
+        assert a == cores[0] and os.sched_getaffinity(0) == {a}
+        with parallel.core_slot(cores[:2]) as b:
+            assert b == cores[1] and os.sched_getaffinity(0) == {b}
+            with parallel.core_slot(cores[:2]) as c:
+                assert c is None  # both slots held: nothing to pin to
+    assert os.sched_getaffinity(0) == before
+    with parallel.core_slot(cores[:2]) as again:
+        assert again == cores[0]  # released on exit
+
+
+def test_parse_workers():
+    assert parse_workers("2,1,2") == [1, 2]
+    n = len(parallel.available_cores())
+    for bad, msg in [("0", ">= 1"), ("a", "comma-separated"), (str(n + 1), f"only {n} cores")]:
+        with pytest.raises(QdError, match=msg):
+            parse_workers(bad)
+
+
+def test_scaling_reports_aggregate_and_efficiency():
+    cfg = load_config(REPO / "experiments" / "quick.toml")
+    rows = run_scaling(cfg, "deathmatch_practice", 300, [1, 2])
+    assert [r["workers"] for r in rows] == [1, 2]
+    single = rows[0]["steps_per_s"]
+    assert rows[0]["efficiency"] == 1.0
+    assert rows[1]["efficiency"] == pytest.approx(rows[1]["steps_per_s"] / (2 * single), abs=1e-3)
+    assert all(r["steps_per_s"] > 50 for r in rows)
+    assert len(rows[1]["worker_steps_per_s"]) == 2
