@@ -289,7 +289,11 @@ def evaluate(
     results: ResultsOpt = Path("results"),
     record: Annotated[
         Path | None,
-        typer.Option("--record", help="Save each episode as an engine demo (.lmp) in this folder."),
+        typer.Option(
+            "--record",
+            help="Save each episode in this folder as an engine demo (.lmp) with its step "
+            "trace, and as an MP4 with an overlay when the video extra is installed.",
+        ),
     ] = None,
     backend: BackendOpt = "local",
     address: AddressOpt = None,
@@ -368,6 +372,27 @@ def evaluate(
         f"mean score {per_seed.mean():.1f} (per-seed means {per_seed.min():.1f}.."
         f"{per_seed.max():.1f})"
     )
+    if record is not None:
+        _render_recordings(record)
+
+
+def _render_recordings(folder: Path) -> None:
+    """Each recorded demo as an MP4 beside it (qd replay does the same one at a time)."""
+    from qdcli import video
+    from qdcli.trace import default_trace_path
+
+    demos = sorted(folder.glob("*.lmp"))
+    try:
+        video.require_video_extra(folder / "x.mp4")
+    except QdError:
+        typer.echo(
+            f"{len(demos)} demos in {folder}; MP4s need the video extra "
+            "(pip install 'qdcli[video]'), then: qd replay DEMO"
+        )
+        return
+    for demo in demos:
+        video.render_video(demo, demo.with_suffix(".mp4"), trace=default_trace_path(demo))
+    typer.echo(f"{len(demos)} demos with traces and MP4s in {folder}")
 
 
 def register(app: typer.Typer) -> None:

@@ -431,3 +431,66 @@ def test_evaluate_plays_any_wad_and_refuses_weights_of_another_grid(tmp_path):
     )
     assert code == 2 and "different feature grid" in out
     assert not (tmp_path / "bad").exists()
+
+
+def test_evaluate_record_saves_demo_trace_and_video_that_agree_with_the_log(tmp_path):
+    import imageio.v2 as iio
+
+    from qdcli.trace import read_trace
+
+    pre = train(
+        tmp_path,
+        "pre",
+        "--module",
+        "shooting",
+        "--seeds",
+        "1",
+        "--steps",
+        "300",
+        "--eval-every",
+        "0",
+        "--eval-episodes",
+        "1",
+        "--workers",
+        "1",
+        method="pretrain",
+    )
+    rec = tmp_path / "rec"
+    code, out = qd(
+        "evaluate",
+        "--config",
+        QUICK,
+        "--weights",
+        pre,
+        "--map",
+        "shooting_practice",
+        "--episodes",
+        "1",
+        "--results",
+        tmp_path,
+        "--name",
+        "ev",
+        "--workers",
+        "1",
+        "--record",
+        rec,
+    )
+    assert code == 0, out
+    assert sorted(p.name for p in rec.iterdir() if not p.name.endswith(".mp4.csv")) == [
+        "seed0-ep0.lmp",
+        "seed0-ep0.mp4",
+        "seed0-ep0.trace.csv",
+    ]
+    meta, rows = read_trace(rec / "seed0-ep0.trace.csv")
+    row = read_run(tmp_path / "ev", "evals").iloc[0]
+    assert meta["map"] == "shooting_practice" and len(rows) == row.steps
+    assert rows[-1].score == row.score  # the overlay's score is the logged score
+    assert {r.action_name for r in rows} <= set(load_config_actions())
+    frames = iio.mimread(rec / "seed0-ep0.mp4", memtest=False)
+    assert abs(len(frames) - rows[-1].tic) <= 2
+
+
+def load_config_actions() -> tuple[str, ...]:
+    from qdcli.config import load_config
+
+    return load_config(QUICK).game.actions
