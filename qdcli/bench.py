@@ -1,10 +1,14 @@
 """`qd bench`: what the learning loop costs on top of the engine, measured side by side.
 
 (a) a bare engine loop: random actions, frameskip, the same buffers and pinning;
-(b) the game session plus all five modules' features and rewards;
-(c) the full training loop (agent choosing and learning, episode logging).
+(b) the game session plus all five modules' features and rewards (random actions);
+(c) the full training loop (agent choosing and learning, episode logging), compared with
+    a bare engine loop replaying exactly the episodes and actions (c) played. The engine's
+    cost per step depends on what is on screen, and a learning agent does not play like
+    random actions, so (c) against (a) would compare two different games; replaying the
+    same actions on the same episode seeds gives the same game, step for step.
 Each runs `steps` learning steps on the same map in the same process, pinned to one
-core, so the ratios compare like with like.
+core. Engine start-up is not timed (it is paid once per seed, not per step).
 """
 
 from __future__ import annotations
@@ -92,13 +96,48 @@ def bench_session(cfg: Config, map_name: str, steps: int, core: int) -> tuple[fl
     return steps / dt, statistics.median(costs) / 1000
 
 
+class _RecordingSession(GameSession):
+    """A GameSession that remembers each episode's seed and actions, and times the span
+    from the first episode start to the last step (engine start-up excluded)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.episodes: list[tuple[int, list[int]]] = []
+        self.t_first: float | None = None
+        self.t_last = 0.0
+
+    def new_episode(self, seed: int, record=None):
+        if self.t_first is None:
+            self.t_first = time.perf_counter()
+        self.episodes.append((int(seed), []))
+        return super().new_episode(seed, record)
+
+    def step(self, action: int):
+        self.episodes[-1][1].append(int(action))
+        obs = super().step(action)
+        self.t_last = time.perf_counter()
+        return obs
+
+
 def bench_training(cfg: Config, map_name: str, steps: int, core: int) -> float:
-    """Steps/s of the real training loop (one seed of `qd train`, no evaluation)."""
+    """Steps/s of the real training loop: one seed of `qd train`, logging on, no
+    evaluation, engine start-up not timed."""
+    return _train_recorded(cfg, map_name, steps, core)[0]
+
+
+def _train_recorded(cfg: Config, map_name: str, steps: int, core: int):
+    """(training steps/s, the episodes played as [(engine seed, actions)])."""
     from qdcli.runner import SeedTask, run_seed
     from qdcli.runs import method_phases
 
     cfg = replace(cfg, checkpoint_every=10**9)
     phase = replace(method_phases(cfg, "train")[0], maps=(map_name,), steps=steps)
+    sessions: list[_RecordingSession] = []
+
+    def factory(*args, **kwargs) -> _RecordingSession:
+        sessions.append(_RecordingSession(*args, **kwargs))
+        return sessions[-1]
+
     with tempfile.TemporaryDirectory() as tmp:
         task = SeedTask(
             run_dir=Path(tmp),
@@ -112,9 +151,38 @@ def bench_training(cfg: Config, map_name: str, steps: int, core: int) -> float:
             eval_epsilon=0.0,
             core=core,
         )
-        t0 = time.perf_counter()
-        run_seed(task)
-        return steps / (time.perf_counter() - t0)
+        run_seed(task, session_factory=factory)
+    (rec,) = sessions
+    return steps / (rec.t_last - rec.t_first), rec.episodes
+
+
+def _replay_rate(cfg: Config, map_name: str, episodes, core: int) -> float:
+    """Steps/s of the bare engine (depth + labels, as the session) replaying episodes."""
+    m = cfg.maps[map_name]
+    game = engine.create_game(
+        resolve_wad(m),
+        m.lump,
+        buttons=cfg.game.actions,
+        resolution=cfg.game.resolution,
+        depth=True,
+        labels=True,
+        episode_start_time=cfg.game.episode_start_time,
+        timeout_tics=m.timeout,
+        core=core,
+    )
+    n = len(cfg.game.actions)
+    onehot = [[i == a for i in range(n)] for a in range(n)]
+    steps = sum(len(actions) for _, actions in episodes)
+    t0 = time.perf_counter()
+    for seed, actions in episodes:
+        game.set_seed(seed)
+        game.new_episode()
+        for a in actions:
+            game.make_action(onehot[a], cfg.game.frameskip)
+            game.get_state()
+    dt = time.perf_counter() - t0
+    game.close()
+    return steps / dt
 
 
 def run_bench(
@@ -125,7 +193,8 @@ def run_bench(
     try:
         eng = bench_engine(cfg, map_name, steps, core)
         loop, us = bench_session(cfg, map_name, steps, core)
-        train = bench_training(cfg, map_name, steps, core)
+        train, episodes = _train_recorded(cfg, map_name, steps, core)
+        replay = _replay_rate(cfg, map_name, episodes, core)
     finally:
         os.sched_setaffinity(0, before)
     return {
@@ -136,7 +205,8 @@ def run_bench(
         "ratio": round(loop / eng, 3),
         "features_rewards_us": round(us, 2),
         "train_steps_per_s": round(train, 1),
-        "train_ratio": round(train / eng, 3),
+        "engine_same_actions_steps_per_s": round(replay, 1),
+        "train_ratio": round(train / replay, 3),
     }
 
 

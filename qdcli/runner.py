@@ -152,8 +152,11 @@ def _explorer(modules: list[Module]) -> Module | None:
 class _Seed:
     """Runs one SeedTask; sessions and modules live here, state in `_SeedState`."""
 
-    def __init__(self, task: SeedTask, progress: ProgressFn | None) -> None:
+    def __init__(
+        self, task: SeedTask, progress: ProgressFn | None, session_factory=GameSession
+    ) -> None:
         self.task = task
+        self.session_factory = session_factory
         self.cfg = task.config
         self.progress = progress or (lambda p: None)
         self.dir = seed_dir(task.run_dir, task.seed)
@@ -167,7 +170,7 @@ class _Seed:
 
     def session(self, map_name: str) -> GameSession:
         if map_name not in self.sessions:
-            self.sessions[map_name] = GameSession(
+            self.sessions[map_name] = self.session_factory(
                 self.cfg.maps[map_name], self.cfg.game, rays=self._rays(), core=self.task.core
             )
         return self.sessions[map_name]
@@ -560,12 +563,18 @@ def load_init_weights(path: Path, cfg: Config, modules: list[Module]) -> list[np
     return out
 
 
-def run_seed(task: SeedTask | EvalTask, progress: ProgressFn | None = None) -> None:
-    """Run (or resume) one seed to completion. Raises QdError on unrecoverable input."""
+def run_seed(
+    task: SeedTask | EvalTask, progress: ProgressFn | None = None, *, session_factory=GameSession
+) -> None:
+    """Run (or resume) one seed to completion. Raises QdError on unrecoverable input.
+
+    session_factory: what opens a map (GameSession's signature); `qd bench` passes one
+    that also records the actions and the time spent in the engine.
+    """
     if isinstance(task, EvalTask):
         run_evaluation(task, progress)
     else:
-        _Seed(task, progress).run()
+        _Seed(task, progress, session_factory).run()
 
 
 def seed_finished(run_dir: Path, seed: int) -> bool:
