@@ -36,10 +36,10 @@ def _rays(cfg: Config) -> RaySpec | None:
     return RaySpec.from_grid(grid) if isinstance(grid, DistanceGrid) else None
 
 
-def bench_engine(cfg: Config, map_name: str, steps: int, core: int) -> float:
-    """Steps/s of a bare ViZDoom loop with the session's buffers (depth + labels)."""
+def _bare_game(cfg: Config, map_name: str, core: int):
+    """The engine alone, with the buffers a session uses (depth + labels)."""
     m = cfg.maps[map_name]
-    game = engine.create_game(
+    return engine.create_game(
         resolve_wad(m),
         m.lump,
         buttons=cfg.game.actions,
@@ -50,6 +50,11 @@ def bench_engine(cfg: Config, map_name: str, steps: int, core: int) -> float:
         timeout_tics=m.timeout,
         core=core,
     )
+
+
+def bench_engine(cfg: Config, map_name: str, steps: int, core: int) -> float:
+    """Steps/s of a bare ViZDoom loop with the session's buffers (depth + labels)."""
+    game = _bare_game(cfg, map_name, core)
     rng = np.random.default_rng(0)
     n = len(cfg.game.actions)
     onehot = [[i == a for i in range(n)] for a in range(n)]
@@ -158,18 +163,7 @@ def _train_recorded(cfg: Config, map_name: str, steps: int, core: int):
 
 def _replay_rate(cfg: Config, map_name: str, episodes, core: int) -> float:
     """Steps/s of the bare engine (depth + labels, as the session) replaying episodes."""
-    m = cfg.maps[map_name]
-    game = engine.create_game(
-        resolve_wad(m),
-        m.lump,
-        buttons=cfg.game.actions,
-        resolution=cfg.game.resolution,
-        depth=True,
-        labels=True,
-        episode_start_time=cfg.game.episode_start_time,
-        timeout_tics=m.timeout,
-        core=core,
-    )
+    game = _bare_game(cfg, map_name, core)
     n = len(cfg.game.actions)
     onehot = [[i == a for i in range(n)] for a in range(n)]
     steps = sum(len(actions) for _, actions in episodes)

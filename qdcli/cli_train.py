@@ -18,6 +18,7 @@ from qdcli.parallel import check_backend, run_tasks
 from qdcli.runner import EvalTask, check_eval_task
 from qdcli.runs import (
     RunPlan,
+    budget_overrides,
     custom_map,
     default_run_name,
     finished_seeds,
@@ -98,15 +99,13 @@ def _config(path: Path, method: str | None, opts: _Common | None = None) -> Conf
     cfg = load_config(path)
     if opts is None:
         return cfg
-    changes: dict[str, object] = {}
-    if opts.steps is not None and method is not None:
-        changes[f"methods.{method}.steps"] = opts.steps
-    if opts.eval_every is not None:
-        changes["evaluation.every"] = opts.eval_every
-    if opts.eval_episodes is not None:
-        changes["evaluation.episodes"] = opts.eval_episodes
-    if opts.checkpoint_every is not None:
-        changes["checkpoint_every"] = opts.checkpoint_every
+    changes = budget_overrides(
+        method,
+        steps=opts.steps,
+        eval_every=opts.eval_every,
+        eval_episodes=opts.eval_episodes,
+        checkpoint_every=opts.checkpoint_every,
+    )
     return override(cfg, changes) if changes else cfg
 
 

@@ -23,7 +23,7 @@ from qdcli.config import Config, ExperimentConfig, ExperimentRun, dump_config, l
 from qdcli.errors import QdError
 from qdcli.logs import EVALS, log_path, seed_dir
 from qdcli.runner import EvalTask, check_eval_task
-from qdcli.runs import RunPlan, method_phases, plan_training, read_run_toml
+from qdcli.runs import RunPlan, budget_overrides, method_phases, plan_training, read_run_toml
 
 SEED_STATES = ("done", "running", "missing")
 
@@ -140,16 +140,14 @@ def plan_grid(path: Path, results: Path, overrides: Overrides = Overrides()) -> 
     runs = []
     for spec in _order(list(exp.runs)):
         n_seeds = o.seeds or spec.seeds
-        changes: dict[str, object] = {"seeds": n_seeds}
         steps = o.steps if o.steps is not None else spec.steps
-        if steps is not None and spec.method != "evaluate":
-            changes[f"methods.{spec.method}.steps"] = steps
-        if o.eval_every is not None:
-            changes["evaluation.every"] = o.eval_every
-        if o.eval_episodes is not None:
-            changes["evaluation.episodes"] = o.eval_episodes
-        if o.checkpoint_every is not None:
-            changes["checkpoint_every"] = o.checkpoint_every
+        changes: dict[str, object] = {"seeds": n_seeds} | budget_overrides(
+            None if spec.method == "evaluate" else spec.method,
+            steps=steps,
+            eval_every=o.eval_every,
+            eval_episodes=o.eval_episodes,
+            checkpoint_every=o.checkpoint_every,
+        )
         run_cfg = override(cfg, changes)
         ev = run_cfg.evaluation
         if spec.method == "evaluate":

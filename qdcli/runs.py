@@ -50,6 +50,27 @@ def seeds_from(n: int | None, seed_list: str | None, default: int) -> tuple[int,
     return tuple(range(n))
 
 
+def budget_overrides(
+    method: str | None,
+    *,
+    steps: int | None = None,
+    eval_every: int | None = None,
+    eval_episodes: int | None = None,
+    checkpoint_every: int | None = None,
+) -> dict[str, object]:
+    """Command-line budget options as `config.override` changes (None: keep the config's)."""
+    changes: dict[str, object] = {}
+    if steps is not None and method is not None:
+        changes[f"methods.{method}.steps"] = steps
+    if eval_every is not None:
+        changes["evaluation.every"] = eval_every
+    if eval_episodes is not None:
+        changes["evaluation.episodes"] = eval_episodes
+    if checkpoint_every is not None:
+        changes["checkpoint_every"] = checkpoint_every
+    return changes
+
+
 def default_run_name(method: str, suffix: str = "") -> str:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     return f"{method}{'-' + suffix if suffix else ''}-{stamp}"
