@@ -13,17 +13,23 @@ same run directories, run.toml and checks as the single-run commands.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from qdcli.checkpoint import load_checkpoint
-from qdcli.config import Config, ExperimentConfig, ExperimentRun, dump_config, load_config, override
+from qdcli.config import Config, ExperimentConfig, ExperimentRun, load_config, override
 from qdcli.errors import QdError
 from qdcli.logs import EVALS, log_path, seed_dir
 from qdcli.runner import EvalTask, check_eval_task
-from qdcli.runs import RunPlan, budget_overrides, method_phases, plan_training, read_run_toml
+from qdcli.runs import (
+    RunPlan,
+    budget_overrides,
+    method_phases,
+    plan_training,
+    read_run_toml,
+    stored_form,
+)
 
 SEED_STATES = ("done", "running", "missing")
 
@@ -220,7 +226,7 @@ def _conflict(run: GridRun) -> str | None:
     method = stored.get("run", {}).get("method")
     if method != run.method:
         return f"holds a {method!r} run, the grid says {run.method!r}"
-    if stored.get("config") != tomllib.loads(dump_config(run.config)):
+    if stored.get("config") != stored_form(run.config):
         return "was made with a different config (or --seeds/--steps/... overrides)"
     return None
 

@@ -18,7 +18,7 @@ from importlib import metadata
 from pathlib import Path
 
 from qdcli.atomic import write_bytes
-from qdcli.config import MODULE_NAMES, Config, MapConfig, ScoreRule, dump_config
+from qdcli.config import MODULE_NAMES, Config, MapConfig, ScoreRule, config_to_dict
 from qdcli.errors import QdError
 from qdcli.logs import seed_dir
 from qdcli.runner import Phase, SeedTask
@@ -196,7 +196,7 @@ def prepare_run_dir(plan: RunPlan, cfg: Config, *, resume: bool, argv: list[str]
             raise QdError(f"{plan.run_dir}: no run to resume (no run.toml)")
         stored = read_run_toml(plan.run_dir)
         if (
-            stored.get("config") != tomllib.loads(dump_config(cfg))
+            stored.get("config") != stored_form(cfg)
             or stored.get("run", {}).get("method") != plan.method
         ):
             raise QdError(
@@ -210,6 +210,7 @@ def prepare_run_dir(plan: RunPlan, cfg: Config, *, resume: bool, argv: list[str]
         "method": plan.method,
         "seeds": [t.seed for t in plan.tasks],
         "command": shlex.join(argv),
+        "config_file": str(cfg.source),
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "git_commit": _git_commit(),
         "versions": _versions(),
@@ -217,8 +218,16 @@ def prepare_run_dir(plan: RunPlan, cfg: Config, *, resume: bool, argv: list[str]
     }
     import tomli_w
 
-    text = tomli_w.dumps({"run": run}) + "\n[config]\n" + _indent_config(dump_config(cfg))
+    text = f"# qd run {plan.run_dir.name}: how it was started, and every hyperparameter\n"
+    text += tomli_w.dumps({"run": run, "config": config_to_dict(cfg)})
     write_bytes(path, text.encode())
+
+
+def stored_form(cfg: Config) -> dict:
+    """The config as run.toml holds it (read back), for comparing on --resume."""
+    import tomli_w
+
+    return tomllib.loads(tomli_w.dumps(config_to_dict(cfg)))
 
 
 def read_run_toml(run_dir: Path) -> dict:
@@ -229,20 +238,6 @@ def read_run_toml(run_dir: Path) -> dict:
         raise QdError(f"{run_dir}: not a run directory (no run.toml)") from None
     except tomllib.TOMLDecodeError as err:
         raise QdError(f"{path}: corrupt run.toml ({err})") from None
-
-
-def _indent_config(text: str) -> str:
-    """dump_config's TOML re-rooted under [config] (tables become [config.x])."""
-    out = []
-    for line in text.splitlines():
-        s = line.strip()
-        if s.startswith("[[") and s.endswith("]]"):
-            out.append(f"[[config.{s[2:-2]}]]")
-        elif s.startswith("[") and s.endswith("]"):
-            out.append(f"[config.{s[1:-1]}]")
-        else:
-            out.append(line)
-    return "\n".join(out) + "\n"
 
 
 def _git_commit() -> str:
