@@ -8,9 +8,8 @@ import re
 import sys
 from pathlib import Path
 
-import numpy as np
-import pandas as pd
 import pytest
+from same_run import assert_same_run, frames
 from typer.testing import CliRunner
 
 from qdcli import parallel
@@ -18,8 +17,6 @@ from qdcli.bench import parse_workers, run_scaling
 from qdcli.cli import app
 from qdcli.config import load_config
 from qdcli.errors import QdError
-from qdcli.logs import WALL_CLOCK_COLUMNS, read_run
-from qdcli.weights import load_weights
 
 REPO = Path(__file__).resolve().parent.parent
 runner = CliRunner()
@@ -64,24 +61,6 @@ def train(cfg: Path, results: Path, name: str, *extra: str) -> Path:
     result = runner.invoke(app, [str(a) for a in args])
     assert result.exit_code == 0, result.output
     return results / name
-
-
-def frames(run_dir: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
-    drop = [*WALL_CLOCK_COLUMNS, "run"]
-    eps = read_run(run_dir, "episodes").drop(columns=drop)
-    evs = read_run(run_dir, "evals").drop(columns=drop)
-    return eps, evs
-
-
-def assert_same_run(a: Path, b: Path) -> None:
-    ea, va = frames(a)
-    eb, vb = frames(b)
-    pd.testing.assert_frame_equal(ea, eb)
-    pd.testing.assert_frame_equal(va, vb)
-    for wa in sorted(a.glob("seed=*/weights.npz")):
-        fa, fb = load_weights(wa), load_weights(b / wa.parent.name / "weights.npz")
-        for name, m in fa.modules.items():
-            np.testing.assert_array_equal(m.weights, fb.modules[name].weights)
 
 
 @pytest.fixture(scope="module")

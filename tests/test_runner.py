@@ -9,13 +9,12 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-import pandas as pd
 import pytest
+from same_run import assert_same_run, frames
 from typer.testing import CliRunner
 
 from qdcli.cli import app
-from qdcli.logs import WALL_CLOCK_COLUMNS, read_run
+from qdcli.logs import read_run
 from qdcli.weights import load_weights
 
 QUICK = "experiments/quick.toml"
@@ -31,24 +30,6 @@ def train(results: Path, name: str, *extra: str, method: str = "train") -> Path:
     code, out = qd(method, "--config", QUICK, "--results", results, "--name", name, *extra)
     assert code == 0, out
     return results / name
-
-
-def frames(run_dir: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
-    eps = read_run(run_dir, "episodes").drop(columns=list(WALL_CLOCK_COLUMNS) + ["run"])
-    evs = read_run(run_dir, "evals").drop(columns=list(WALL_CLOCK_COLUMNS) + ["run"])
-    return eps, evs
-
-
-def assert_same_run(a: Path, b: Path) -> None:
-    ea, va = frames(a)
-    eb, vb = frames(b)
-    pd.testing.assert_frame_equal(ea, eb)
-    pd.testing.assert_frame_equal(va, vb)
-    for wa in sorted(a.glob("seed=*/weights.npz")):
-        fa = load_weights(wa)
-        fb = load_weights(b / wa.parent.name / "weights.npz")
-        for name, m in fa.modules.items():
-            np.testing.assert_array_equal(m.weights, fb.modules[name].weights)
 
 
 SMALL = ("--seeds", "2", "--steps", "1200", "--eval-every", "600", "--eval-episodes", "1")
@@ -372,8 +353,9 @@ def test_an_engine_crash_restarts_the_game_from_the_last_checkpoint(tmp_path):
     assert_same_run(reference, tmp_path / "crash")
 
 
-def test_evaluate_plays_any_wad_and_refuses_weights_of_another_grid(tmp_path):
-    pre = train(
+def pretrain_shooting(tmp_path: Path) -> Path:
+    """A tiny one-seed shooting pretrain run: weights to evaluate."""
+    return train(
         tmp_path,
         "pre",
         "--module",
@@ -390,6 +372,10 @@ def test_evaluate_plays_any_wad_and_refuses_weights_of_another_grid(tmp_path):
         "1",
         method="pretrain",
     )
+
+
+def test_evaluate_plays_any_wad_and_refuses_weights_of_another_grid(tmp_path):
+    pre = pretrain_shooting(tmp_path)
     weights = pre / "seed=0" / "weights.npz"
     # A user's own WAD (here one of ours, by path) is played by the full-task rules.
     code, out = qd(
@@ -438,23 +424,7 @@ def test_evaluate_record_saves_demo_trace_and_video_that_agree_with_the_log(tmp_
 
     from qdcli.trace import read_trace
 
-    pre = train(
-        tmp_path,
-        "pre",
-        "--module",
-        "shooting",
-        "--seeds",
-        "1",
-        "--steps",
-        "300",
-        "--eval-every",
-        "0",
-        "--eval-episodes",
-        "1",
-        "--workers",
-        "1",
-        method="pretrain",
-    )
+    pre = pretrain_shooting(tmp_path)
     rec = tmp_path / "rec"
     code, out = qd(
         "evaluate",
