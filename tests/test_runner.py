@@ -32,6 +32,19 @@ def train(results: Path, name: str, *extra: str, method: str = "train") -> Path:
     return results / name
 
 
+# One seed, 300 steps, evaluated only before and after, in this process.
+TINY = (
+    "--seeds",
+    "1",
+    "--steps",
+    "300",
+    "--eval-every",
+    "0",
+    "--eval-episodes",
+    "1",
+    "--workers",
+    "1",
+)
 SMALL = ("--seeds", "2", "--steps", "1200", "--eval-every", "600", "--eval-episodes", "1")
 
 
@@ -157,16 +170,7 @@ def test_an_existing_run_is_refused_and_left_alone(tmp_path):
     run = train(
         tmp_path,
         "t",
-        "--seeds",
-        "1",
-        "--steps",
-        "300",
-        "--eval-every",
-        "0",
-        "--eval-episodes",
-        "1",
-        "--workers",
-        "1",
+        *TINY,
     )
     before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
     code, out = qd(
@@ -360,16 +364,7 @@ def pretrain_shooting(tmp_path: Path) -> Path:
         "pre",
         "--module",
         "shooting",
-        "--seeds",
-        "1",
-        "--steps",
-        "300",
-        "--eval-every",
-        "0",
-        "--eval-episodes",
-        "1",
-        "--workers",
-        "1",
+        *TINY,
         method="pretrain",
     )
 
