@@ -1,5 +1,5 @@
 """`python -m qdcli` = `qd`."""
 
-from qdcli.cli import app
+from qdcli.cli.app import app
 
 app(prog_name="qd")

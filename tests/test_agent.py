@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from qdcli.agent import QDecompositionAgent, transfer_weights
+from qdcli.agent.qdecomposition import QDecompositionAgent, transfer_weights
 from qdcli.config import AgentConfig
 from qdcli.errors import QdError
 

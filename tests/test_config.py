@@ -12,7 +12,7 @@ import pytest
 import tomli_w
 from typer.testing import CliRunner
 
-from qdcli.cli import app
+from qdcli.cli.app import app
 from qdcli.config import (
     BINARY_BUTTONS,
     BUTTONS,

@@ -8,12 +8,12 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from qdcli.checkpoint import load_checkpoint, save_checkpoint
-from qdcli.cli import app
-from qdcli.cli_experiment import register
+from qdcli.cli.app import app
+from qdcli.cli.experiment import register
 from qdcli.config import dump_config, load_config
 from qdcli.errors import QdError
-from qdcli.experiment import Overrides, grid_status, plan_grid
+from qdcli.run.checkpoint import load_checkpoint, save_checkpoint
+from qdcli.run.grid import Overrides, grid_status, plan_grid
 
 REPO = Path(__file__).resolve().parent.parent
 QUICK = REPO / "experiments" / "quick.toml"

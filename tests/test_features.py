@@ -11,9 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from qdcli.config import DistanceGrid, ObjectGrid
-from qdcli.errors import QdError
-from qdcli.features import (
+from qdcli.agent.features import (
     DistanceGridBinner,
     ObjectGridBinner,
     dense,
@@ -22,6 +20,8 @@ from qdcli.features import (
     object_grid,
     with_bias,
 )
+from qdcli.config import DistanceGrid, ObjectGrid
+from qdcli.errors import QdError
 
 GRID = dict(max_r=1000.0, n_dist=4, n_angle=3, fov=90.0)
 

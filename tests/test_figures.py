@@ -12,13 +12,13 @@ import typer
 from matplotlib.collections import PolyCollection, QuadMesh
 from typer.testing import CliRunner
 
-from qdcli import figures
-from qdcli.cli import _QdGroup
-from qdcli.cli_plot import register
+from qdcli.agent.weights import ModuleWeights, save_weights
+from qdcli.analysis import figures
+from qdcli.cli.app import _QdGroup
+from qdcli.cli.plot import register
 from qdcli.config import MODULE_NAMES, config_to_dict, load_config
 from qdcli.errors import QdError
-from qdcli.logs import EPISODES, EVALS, log_path, write_log
-from qdcli.weights import ModuleWeights, save_weights
+from qdcli.run.logs import EPISODES, EVALS, log_path, write_log
 
 REPO = Path(__file__).resolve().parent.parent
 T_975_2 = 4.302652729911275  # scipy.stats.t.ppf(0.975, 2)

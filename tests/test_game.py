@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from qdcli.agent.modules import build_modules, step_events
 from qdcli.config import MODULE_NAMES, MapConfig, ScoreRule, load_config
-from qdcli.game import GameSession, RaySpec, episode_seed
-from qdcli.maps import build_source
-from qdcli.mapsource import load_source
-from qdcli.modules import build_modules, step_events
 from qdcli.observation import Kind
+from qdcli.world.build import build_source
+from qdcli.world.mapsource import load_source
+from qdcli.world.session import GameSession, RaySpec, episode_seed
 
 CFG = load_config("experiments/thesis.toml")
 FORWARD = CFG.game.actions.index("MOVE_FORWARD")

@@ -10,8 +10,8 @@ from __future__ import annotations
 import pytest
 from typer.testing import CliRunner
 
-from qdcli.cli import app
-from qdcli.logs import read_run
+from qdcli.cli.app import app
+from qdcli.run.logs import read_run
 
 
 def pretrain(tmp_path, module: str, steps: int):

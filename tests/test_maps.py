@@ -7,14 +7,14 @@ import textwrap
 import pytest
 from typer.testing import CliRunner
 
-from qdcli.cli import app
+from qdcli.cli.app import app
 from qdcli.config import MAP_NAMES
-from qdcli.engine import check_map
 from qdcli.errors import QdError
-from qdcli.maps import MAP_SOURCES_DIR, build_all, build_map, load, map_summary
-from qdcli.mapsource import load_source
-from qdcli.udmf import level_from_rooms, signed_area
-from qdcli.wad import pack_wad, read_wad
+from qdcli.world.build import MAP_SOURCES_DIR, build_all, build_map, load, map_summary
+from qdcli.world.engine import check_map
+from qdcli.world.mapsource import load_source
+from qdcli.world.udmf import level_from_rooms, signed_area
+from qdcli.world.wad import pack_wad, read_wad
 
 
 @pytest.mark.parametrize("name", MAP_NAMES)
@@ -178,7 +178,7 @@ def test_source_mistakes_raise_one_line_naming_the_file(tmp_path, old, new, mess
 
 def test_rooms_overlapping_along_an_edge_are_refused(tmp_path):
     text = GOOD + "[[rooms]]\nrect = [-500, -500, 500, 500]\n"
-    from qdcli.maps import build_source
+    from qdcli.world.build import build_source
 
     with pytest.raises(QdError, match="overlap"):
         build_source(load_source(_write(tmp_path, text)))

@@ -14,9 +14,9 @@ import pytest
 import vizdoom
 
 from qdcli.config import BUTTONS, MAP_NAMES
-from qdcli.engine import GAME_VARIABLES
-from qdcli.maps import MAP_SOURCES_DIR, load
-from qdcli.mapsource import ITEM_ACTORS, MONSTER_ACTORS
+from qdcli.world.build import MAP_SOURCES_DIR, load
+from qdcli.world.engine import GAME_VARIABLES
+from qdcli.world.mapsource import ITEM_ACTORS, MONSTER_ACTORS
 
 pytestmark = pytest.mark.engine
 
@@ -210,7 +210,7 @@ def test_validation_spawns_six_then_one_every_150_tics(map_game):
 _RUN = """
 import hashlib, sys
 import numpy as np
-from qdcli.engine import create_game
+from qdcli.world.engine import create_game
 game = create_game(sys.argv[1], objects=True, seed=int(sys.argv[2]))
 game.new_episode()
 rng = np.random.default_rng(0)

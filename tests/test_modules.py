@@ -9,9 +9,9 @@ displacement circle radius 210, scale 100.
 import numpy as np
 import pytest
 
+from qdcli.agent.modules import Module, StepEvents, build_modules, step_events
 from qdcli.config import DistanceGrid, IgnoreRule, ModuleConfig, ObjectGrid, RewardConfig
 from qdcli.errors import QdError
-from qdcli.modules import Module, StepEvents, build_modules, step_events
 from qdcli.observation import Kind, Observation, VisibleObjects
 
 FOV = 90.0

@@ -12,11 +12,11 @@ import pytest
 from same_run import assert_same_run, frames
 from typer.testing import CliRunner
 
-from qdcli import parallel
-from qdcli.bench import parse_workers, run_scaling
-from qdcli.cli import app
+from qdcli.cli.app import app
 from qdcli.config import load_config
 from qdcli.errors import QdError
+from qdcli.run import backends as parallel
+from qdcli.run.bench import parse_workers, run_scaling
 
 REPO = Path(__file__).resolve().parent.parent
 runner = CliRunner()

@@ -6,7 +6,7 @@ from matplotlib.collections import PolyCollection, QuadMesh
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
-from qdcli import plots
+from qdcli.analysis import plots
 from qdcli.errors import QdError
 
 X = np.array([0.0, 1e5, 2e5, 3e5])

@@ -13,9 +13,9 @@ import pytest
 from same_run import assert_same_run, frames
 from typer.testing import CliRunner
 
-from qdcli.cli import app
-from qdcli.logs import read_run
-from qdcli.weights import load_weights
+from qdcli.agent.weights import load_weights
+from qdcli.cli.app import app
+from qdcli.run.logs import read_run
 
 QUICK = "experiments/quick.toml"
 runner = CliRunner()
@@ -158,7 +158,7 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
 
 
 def _checkpoint_step(path: Path) -> int:
-    from qdcli.checkpoint import load_checkpoint
+    from qdcli.run.checkpoint import load_checkpoint
 
     try:
         return load_checkpoint(path)["phase_step"]
@@ -417,7 +417,7 @@ def test_evaluate_plays_any_wad_and_refuses_weights_of_another_grid(tmp_path):
 def test_evaluate_record_saves_demo_trace_and_video_that_agree_with_the_log(tmp_path):
     import imageio.v2 as iio
 
-    from qdcli.trace import read_trace
+    from qdcli.run.trace import read_trace
 
     pre = pretrain_shooting(tmp_path)
     rec = tmp_path / "rec"

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
+from qdcli.agent.schedules import value
 from qdcli.config import Schedule
-from qdcli.schedules import value
 
 ALPHA_TRAIN = Schedule(start=0.5, end=0.001, steps=300_000)
 EPS_TRAIN = Schedule(start=0.3, end=0.01, steps=2_500_000)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
-from qdcli import stats
+from qdcli.analysis import stats
 from qdcli.errors import QdError
 
 NAN = np.nan

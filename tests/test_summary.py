@@ -14,12 +14,12 @@ import typer
 from rich.console import Console
 from typer.testing import CliRunner
 
-from qdcli import summary
-from qdcli.cli import _QdGroup
-from qdcli.cli_plot import register
+from qdcli.analysis import summary
+from qdcli.cli.app import _QdGroup
+from qdcli.cli.plot import register
 from qdcli.config import MODULE_NAMES
 from qdcli.errors import QdError
-from qdcli.logs import EPISODES, EVALS, log_path, write_log
+from qdcli.run.logs import EPISODES, EVALS, log_path, write_log
 
 T_975_2 = 4.302652729911275  # scipy.stats.t.ppf(0.975, 2)
 

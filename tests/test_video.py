@@ -14,14 +14,7 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from qdcli.cli import _QdGroup
-from qdcli.cli_video import register
-from qdcli.config import BUTTONS
-from qdcli.engine import create_game
-from qdcli.errors import QdError
-from qdcli.maps import MAP_SOURCES_DIR
-from qdcli.trace import TraceRow, default_trace_path, read_trace, write_trace
-from qdcli.video import (
+from qdcli.analysis.video import (
     VIDEO_EXTRA_MSG,
     Overlay,
     overlay_lines,
@@ -30,6 +23,13 @@ from qdcli.video import (
     replay_frames,
     row_at,
 )
+from qdcli.cli.app import _QdGroup
+from qdcli.cli.video import register
+from qdcli.config import BUTTONS
+from qdcli.errors import QdError
+from qdcli.run.trace import TraceRow, default_trace_path, read_trace, write_trace
+from qdcli.world.build import MAP_SOURCES_DIR
+from qdcli.world.engine import create_game
 
 WAD = MAP_SOURCES_DIR / "shooting_practice.wad"
 FRAMESKIP = 3

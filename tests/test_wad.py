@@ -5,7 +5,7 @@ import struct
 import pytest
 
 from qdcli.errors import QdError
-from qdcli.wad import pack_wad, read_wad
+from qdcli.world.wad import pack_wad, read_wad
 
 LUMPS = [("MAPINFO", b"gameinfo {}\n"), ("MAP01", b""), ("TEXTMAP", b"x" * 37), ("ENDMAP", b"")]
 

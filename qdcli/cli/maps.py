@@ -9,10 +9,10 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from qdcli import maps
 from qdcli.config import MAP_NAMES
-from qdcli.engine import check_map
 from qdcli.errors import QdError
+from qdcli.world import build as maps
+from qdcli.world.engine import check_map
 
 maps_app = typer.Typer(no_args_is_help=True, help="Build, list, draw and check the maps.")
 
@@ -85,7 +85,7 @@ def show(
     ] = None,
 ) -> None:
     """Draw a top view of map NAME (walls, items, spawn spots, starts) as a PNG."""
-    from qdcli import mapview  # matplotlib only when drawing
+    from qdcli.world import mapview  # matplotlib only when drawing
 
     src = maps.load(name)
     path = mapview.save_png(src, out or Path("results") / "maps" / f"{name}.png")

@@ -48,7 +48,7 @@ def plot(
     Training curves, rotation and pretrain panels, the validation comparison; each
     figure's data is written beside it as Parquet and CSV.
     """
-    from qdcli import figures
+    from qdcli.analysis import figures
 
     fmts = figures.parse_formats(formats)
     if weights is None and (module is not None or config is not None):
@@ -82,7 +82,7 @@ def summary(
 
     Also the best seed and each module's obey rate late in training.
     """
-    from qdcli import summary as sm
+    from qdcli.analysis import summary as sm
 
     if fmt not in sm.FORMATS:
         raise QdError(f"--format: expected one of {', '.join(sm.FORMATS)}, got {fmt!r}")

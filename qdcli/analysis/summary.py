@@ -23,11 +23,11 @@ import pandas as pd
 from rich.table import Table
 from rich.text import Text
 
-from qdcli import stats
+from qdcli.analysis import stats
+from qdcli.analysis.figures import load_run
 from qdcli.config import MODULE_NAMES
 from qdcli.errors import QdError
-from qdcli.figures import load_run
-from qdcli.logs import EPISODES, EVALS, read_run
+from qdcli.run.logs import EPISODES, EVALS, read_run
 
 FORMATS = ("table", "csv", "markdown")
 LAST_FRACTION = 0.10  # obey rates: the last 10% of each seed's training steps

@@ -15,11 +15,12 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from qdcli.cli_train import AddressOpt, BackendOpt, ResultsOpt, ResumeOpt, WorkersOpt
+from qdcli.cli.display import RunDisplay
+from qdcli.cli.train import AddressOpt, BackendOpt, ResultsOpt, ResumeOpt, WorkersOpt
 from qdcli.config import Config
-from qdcli.display import RunDisplay
 from qdcli.errors import QdError
-from qdcli.experiment import (
+from qdcli.run.backends import available_cores, check_backend, run_tasks
+from qdcli.run.grid import (
     Grid,
     Overrides,
     estimate_s,
@@ -28,8 +29,7 @@ from qdcli.experiment import (
     plan_grid,
     run_grid,
 )
-from qdcli.parallel import available_cores, check_backend, run_tasks
-from qdcli.runs import RunPlan, prepare_run_dir
+from qdcli.run.plan import RunPlan, prepare_run_dir
 
 experiment_app = typer.Typer(
     no_args_is_help=True, help="Run a whole experiment grid (the experiment section of a config)."
@@ -112,7 +112,7 @@ def _console() -> Console:
 
 
 def _measure(cfg: Config) -> float:
-    from qdcli.bench import bench_training
+    from qdcli.run.bench import bench_training
 
     return bench_training(cfg, "deathmatch_practice", 1000, available_cores()[0])
 
@@ -184,8 +184,8 @@ def run(
 
 
 def _plot_and_summarize(grid: Grid) -> None:
-    from qdcli import figures
-    from qdcli import summary as sm
+    from qdcli.analysis import figures
+    from qdcli.analysis import summary as sm
 
     dirs = grid_run_dirs(grid)
     out = grid.root / "figures"
@@ -261,8 +261,8 @@ def bench(
     training loop on one pinned core; with --workers 1,2,... the training loop's
     aggregate steps/s and efficiency over that many pinned worker processes.
     """
-    from qdcli.bench import parse_workers, run_bench, run_scaling
     from qdcli.config import load_config
+    from qdcli.run.bench import parse_workers, run_bench, run_scaling
 
     cfg = load_config(config)
     if map_name not in cfg.maps:

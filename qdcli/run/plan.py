@@ -20,10 +20,10 @@ from pathlib import Path
 from qdcli.atomic import write_bytes
 from qdcli.config import MODULE_NAMES, Config, MapConfig, ScoreRule, config_to_dict
 from qdcli.errors import QdError
-from qdcli.logs import seed_dir
-from qdcli.runner import Phase, SeedTask
+from qdcli.run.logs import seed_dir
+from qdcli.run.runner import Phase, SeedTask
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 @dataclass(frozen=True)

@@ -17,12 +17,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from qdcli.checkpoint import load_checkpoint
 from qdcli.config import Config, ExperimentConfig, ExperimentRun, load_config, override
 from qdcli.errors import QdError
-from qdcli.logs import EVALS, log_path, seed_dir
-from qdcli.runner import EvalTask, check_eval_task
-from qdcli.runs import (
+from qdcli.run.checkpoint import load_checkpoint
+from qdcli.run.logs import EVALS, log_path, seed_dir
+from qdcli.run.plan import (
     RunPlan,
     budget_overrides,
     method_phases,
@@ -30,6 +29,7 @@ from qdcli.runs import (
     read_run_toml,
     stored_form,
 )
+from qdcli.run.runner import EvalTask, check_eval_task
 
 SEED_STATES = ("done", "running", "missing")
 

@@ -16,8 +16,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
-from qdcli.mapsource import MapSource  # noqa: E402
-from qdcli.udmf import level_from_rooms  # noqa: E402
+from qdcli.world.mapsource import MapSource  # noqa: E402
+from qdcli.world.udmf import level_from_rooms  # noqa: E402
 
 # kind -> (label, colour, marker); colours tell the five item kinds apart in print.
 STYLE = {

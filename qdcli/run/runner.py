@@ -23,17 +23,17 @@ from pathlib import Path
 
 import numpy as np
 
-from qdcli import schedules
-from qdcli.agent import QDecompositionAgent, transfer_weights
-from qdcli.checkpoint import load_checkpoint, save_checkpoint
+from qdcli.agent import schedules
+from qdcli.agent.modules import NO_EVENTS, Module, StepEvents, build_modules, step_events
+from qdcli.agent.qdecomposition import QDecompositionAgent, transfer_weights
+from qdcli.agent.weights import ModuleWeights, check_compatible, load_weights, module_fingerprint
+from qdcli.agent.weights import save_weights as write_weights_file
 from qdcli.config import MODULE_NAMES, Config, DistanceGrid, MapConfig, Schedule
 from qdcli.errors import EngineCrash, QdError
-from qdcli.game import GameSession, RaySpec, episode_seed, resolve_wad
-from qdcli.logs import EPISODES, EVALS, log_path, read_log, seed_dir, write_log
-from qdcli.modules import NO_EVENTS, Module, StepEvents, build_modules, step_events
-from qdcli.trace import TraceRow, default_trace_path, write_trace
-from qdcli.weights import ModuleWeights, check_compatible, load_weights, module_fingerprint
-from qdcli.weights import save_weights as write_weights_file
+from qdcli.run.checkpoint import load_checkpoint, save_checkpoint
+from qdcli.run.logs import EPISODES, EVALS, log_path, read_log, seed_dir, write_log
+from qdcli.run.trace import TraceRow, default_trace_path, write_trace
+from qdcli.world.session import GameSession, RaySpec, episode_seed, resolve_wad
 
 MAX_ENGINE_RESTARTS = 3
 

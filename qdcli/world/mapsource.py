@@ -13,9 +13,9 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from qdcli.decorate import DRAINS, Drain, Spawner
 from qdcli.errors import QdError
-from qdcli.udmf import Point, Room, Sector, signed_area
+from qdcli.world.decorate import DRAINS, Drain, Spawner
+from qdcli.world.udmf import Point, Room, Sector, signed_area
 
 # Source kind name -> engine actor class (names as in observation.KIND_BY_ACTOR).
 ITEM_ACTORS = {

@@ -10,13 +10,12 @@ from typing import Annotated
 
 import typer
 
+from qdcli.cli.display import RunDisplay
 from qdcli.config import MAP_NAMES, MODULE_NAMES, Config, load_config, override
-from qdcli.display import RunDisplay
 from qdcli.errors import QdError
-from qdcli.logs import read_run
-from qdcli.parallel import check_backend, run_tasks
-from qdcli.runner import EvalTask, check_eval_task
-from qdcli.runs import (
+from qdcli.run.backends import check_backend, run_tasks
+from qdcli.run.logs import read_run
+from qdcli.run.plan import (
     RunPlan,
     budget_overrides,
     custom_map,
@@ -27,6 +26,7 @@ from qdcli.runs import (
     read_run_toml,
     seeds_from,
 )
+from qdcli.run.runner import EvalTask, check_eval_task
 
 ConfigOpt = Annotated[Path, typer.Option("--config", help="Experiment config (TOML).")]
 SeedsOpt = Annotated[
@@ -377,8 +377,8 @@ def evaluate(
 
 def _render_recordings(folder: Path) -> None:
     """Each recorded demo as an MP4 beside it (qd replay does the same one at a time)."""
-    from qdcli import video
-    from qdcli.trace import default_trace_path
+    from qdcli.analysis import video
+    from qdcli.run.trace import default_trace_path
 
     demos = sorted(folder.glob("*.lmp"))
     try:

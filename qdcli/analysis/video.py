@@ -24,7 +24,7 @@ import numpy as np
 
 from qdcli.atomic import publish, temp_beside, write_bytes
 from qdcli.errors import QdError
-from qdcli.trace import TraceRow, read_trace
+from qdcli.run.trace import TraceRow, read_trace
 
 VIDEO_EXTRA_MSG = "qd replay needs the video extra: pip install 'qdcli[video]'"
 
@@ -70,7 +70,7 @@ def replay(
     """
     import vizdoom
 
-    from qdcli.engine import create_replay_game
+    from qdcli.world.engine import create_replay_game
 
     demo = Path(demo)
     if not demo.is_file():

@@ -35,12 +35,12 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from qdcli import plots, stats
+from qdcli.analysis import plots, stats
 from qdcli.atomic import write_bytes
 from qdcli.config import MODULE_NAMES
 from qdcli.errors import QdError
-from qdcli.logs import EPISODES, EVALS, read_run, run_files
-from qdcli.runs import read_run_toml
+from qdcli.run.logs import EPISODES, EVALS, read_run, run_files
+from qdcli.run.plan import read_run_toml
 
 FORMATS = ("png", "svg", "pdf")
 STEP_LABEL = "learning steps"
@@ -533,7 +533,7 @@ def weights_figures(
     file belongs to (<run>/seed=<k>/weights.npz). A matrix whose shape does not fit
     the config's grid is refused with one line.
     """
-    from qdcli.weights import load_weights
+    from qdcli.agent.weights import load_weights
 
     path = Path(path)
     wf = load_weights(path)
@@ -667,7 +667,7 @@ def plot_weights(
 def _synthetic_episodes(n_episodes: int, seed: int, rng: np.random.Generator):
     import pyarrow as pa
 
-    from qdcli.logs import EPISODE_SCHEMA
+    from qdcli.run.logs import EPISODE_SCHEMA
 
     steps = rng.integers(50, 250, n_episodes)
     end = np.cumsum(steps)

@@ -148,7 +148,7 @@ def create_game(
 # The child process of check_map: loads the map, runs a few tics, exits 0.
 _CHECK_SCRIPT = """
 import sys
-from qdcli.engine import create_game, CHECK_TICS
+from qdcli.world.engine import create_game, CHECK_TICS
 game = create_game(sys.argv[1], sys.argv[2], log_path=sys.argv[3], objects=True)
 game.new_episode()
 for _ in range(CHECK_TICS):

@@ -16,14 +16,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from qdcli.config import DistanceGrid, ModuleConfig, ObjectGrid
-from qdcli.errors import QdError
-from qdcli.features import (
+from qdcli.agent.features import (
     DistanceGridBinner,
     FeatureLayout,
     ObjectGridBinner,
     feature_layout,
 )
+from qdcli.config import DistanceGrid, ModuleConfig, ObjectGrid
+from qdcli.errors import QdError
 from qdcli.observation import KIND_BY_CONFIG_NAME, Kind, Observation
 
 # Stock Doom amounts (ENGINE.md). Shells cap at 50 for a player without a backpack.

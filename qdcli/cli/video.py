@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from qdcli.errors import QdError
-from qdcli.trace import default_trace_path
+from qdcli.run.trace import default_trace_path
 
 
 def replay(
@@ -40,7 +40,7 @@ def replay(
     ] = True,
 ) -> None:
     """Render a recorded evaluation episode as a video with a step/score/action overlay."""
-    from qdcli import video
+    from qdcli.analysis import video
 
     out = out or demo.with_suffix(".mp4")
     video.require_video_extra(out)  # before anything else: one line if the extra is missing

@@ -24,11 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from qdcli import engine
+from qdcli.agent.modules import build_modules, step_events
 from qdcli.config import MODULE_NAMES, Config, DistanceGrid
 from qdcli.errors import QdError
-from qdcli.game import GameSession, RaySpec, resolve_wad
-from qdcli.modules import build_modules, step_events
+from qdcli.world import engine
+from qdcli.world.session import GameSession, RaySpec, resolve_wad
 
 
 def _rays(cfg: Config) -> RaySpec | None:
@@ -132,8 +132,8 @@ def bench_training(cfg: Config, map_name: str, steps: int, core: int) -> float:
 
 def _train_recorded(cfg: Config, map_name: str, steps: int, core: int):
     """(training steps/s, the episodes played as [(engine seed, actions)])."""
-    from qdcli.runner import SeedTask, run_seed
-    from qdcli.runs import method_phases
+    from qdcli.run.plan import method_phases
+    from qdcli.run.runner import SeedTask, run_seed
 
     cfg = replace(cfg, checkpoint_every=10**9)
     phase = replace(method_phases(cfg, "train")[0], maps=(map_name,), steps=steps)

@@ -11,16 +11,16 @@ import math
 from collections import Counter
 from pathlib import Path
 
-from qdcli import decorate
 from qdcli.atomic import write_bytes
 from qdcli.config import MAP_NAMES
-from qdcli.decorate import DOOMEDNUM, START_TID
 from qdcli.errors import QdError
-from qdcli.mapsource import ITEM_ACTORS, MONSTER_ACTORS, MapSource, load_source
-from qdcli.udmf import Thing, level_from_rooms, textmap
-from qdcli.wad import pack_wad
+from qdcli.world import decorate
+from qdcli.world.decorate import DOOMEDNUM, START_TID
+from qdcli.world.mapsource import ITEM_ACTORS, MONSTER_ACTORS, MapSource, load_source
+from qdcli.world.udmf import Thing, level_from_rooms, textmap
+from qdcli.world.wad import pack_wad
 
-MAP_SOURCES_DIR = Path(__file__).resolve().parent.parent / "maps"
+MAP_SOURCES_DIR = Path(__file__).resolve().parents[2] / "maps"
 """maps/ in the repository: <name>.toml sources and the built <name>.wad files."""
 
 LUMP = "MAP01"

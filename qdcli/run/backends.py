@@ -66,10 +66,10 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import replace
 from pathlib import Path
 
-from qdcli.checkpoint import load_checkpoint
 from qdcli.errors import QdError
-from qdcli.logs import seed_dir
-from qdcli.runner import EvalTask, Progress, SeedTask, run_seed, with_core
+from qdcli.run.checkpoint import load_checkpoint
+from qdcli.run.logs import seed_dir
+from qdcli.run.runner import EvalTask, Progress, SeedTask, run_seed, with_core
 
 BACKENDS = ("local", "ray")
 MAX_POOL_RESTARTS = 3  # local: fresh pools after a worker died, per run_tasks call

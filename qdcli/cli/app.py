@@ -9,12 +9,12 @@ from __future__ import annotations
 import typer
 from typer.core import TyperGroup
 
-from qdcli.cli_config import config_app
-from qdcli.cli_experiment import register as register_experiment
-from qdcli.cli_maps import maps_app
-from qdcli.cli_plot import register as register_plot
-from qdcli.cli_train import register as register_training
-from qdcli.cli_video import register as register_video
+from qdcli.cli.config import config_app
+from qdcli.cli.experiment import register as register_experiment
+from qdcli.cli.maps import maps_app
+from qdcli.cli.plot import register as register_plot
+from qdcli.cli.train import register as register_training
+from qdcli.cli.video import register as register_video
 from qdcli.errors import QdError
 
 

@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import vizdoom as vzd
 
-from qdcli import engine
 from qdcli.config import DistanceGrid, GameConfig, MapConfig
 from qdcli.errors import EngineCrash, QdError
 from qdcli.observation import KIND_BY_ACTOR, Observation, VisibleObjects
+from qdcli.world import engine
 
 # Order of state.game_variables; engine.create_game registers at least these.
 _VARS = ("HEALTH", "ARMOR", "AMMO3", "KILLCOUNT", "POSITION_X", "POSITION_Y", "ANGLE")
@@ -29,7 +29,7 @@ _DEPTH_LUT = np.arange(256).astype(np.float32) * DEPTH_UNITS_PER_VALUE
 # Engine actor name -> Kind code as a plain int (cheaper to collect than the enum).
 _KIND_CODE = {name: int(kind) for name, kind in KIND_BY_ACTOR.items()}
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 def episode_seed(run_seed: int, stream: str, index: int) -> int:

@@ -1,0 +1,1 @@
+"""The learner: binary features, the five modules, the Q-decomposition agent, weights."""

@@ -1,0 +1,1 @@
+"""From logs to results: statistics, the thesis's figures, summaries and videos."""

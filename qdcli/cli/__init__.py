@@ -1,0 +1,1 @@
+"""The `qd` command line: a thin Typer layer over the library."""
