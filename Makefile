@@ -22,6 +22,7 @@ demo: setup
 
 test: setup
 	$(BIN)/ruff check qdcli tests
+	$(BIN)/lint-imports
 	$(BIN)/pytest
 
 clean:

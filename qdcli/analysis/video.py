@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import itertools
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +25,7 @@ import numpy as np
 from qdcli.atomic import publish, temp_beside, write_bytes
 from qdcli.errors import QdError
 from qdcli.run.trace import TraceRow, read_trace
+from qdcli.world.replay import replay, replay_frames  # noqa: F401 (replay_frames: API)
 
 VIDEO_EXTRA_MSG = "qd replay needs the video extra: pip install 'qdcli[video]'"
 
@@ -49,59 +50,6 @@ def row_at(tic: int, rows: Sequence[TraceRow], frameskip: int) -> int:
         else:
             hi = mid
     return lo
-
-
-# -- replay ----------------------------------------------------------------------------
-
-
-def replay(
-    demo: str | Path,
-    wad: str | Path,
-    lump: str = "MAP01",
-    *,
-    resolution: str = "RES_320X240",
-    hud: bool = True,
-) -> Iterator[tuple[int, np.ndarray]]:
-    """Replay `demo` headless: yields (engine tic, RGB frame (H, W, 3) uint8), one per tic.
-
-    Tics start at 1 (the replay includes the tics a recording skipped with
-    episode_start_time). The engine is closed when the iterator ends or is closed.
-    Raises QdError for a missing demo or WAD, and for a demo the engine refuses.
-    """
-    import vizdoom
-
-    from qdcli.world.engine import create_replay_game
-
-    demo = Path(demo)
-    if not demo.is_file():
-        raise QdError(f"{demo}: demo not found")
-    game = create_replay_game(wad, lump, resolution=resolution, hud=hud)
-    try:
-        try:
-            game.replay_episode(str(demo.resolve()))
-        except vizdoom.ViZDoomErrorException as err:
-            raise QdError(f"{demo}: not a replayable demo ({_one_line(err)})") from None
-        except Exception as err:  # the engine dies on e.g. an empty file
-            raise QdError(f"{demo}: engine failed to replay the demo ({_one_line(err)})") from None
-        while not game.is_episode_finished():
-            state = game.get_state()
-            yield game.get_episode_time(), state.screen_buffer
-            game.advance_action(1)
-    finally:
-        with contextlib.suppress(Exception):
-            game.close()
-
-
-def replay_frames(
-    demo: str | Path, wad: str | Path, lump: str = "MAP01", *, resolution: str = "RES_320X240"
-) -> Iterator[np.ndarray]:
-    """The RGB frames (H, W, 3) uint8 of a demo's replay, one per tic (see `replay`)."""
-    for _, frame in replay(demo, wad, lump, resolution=resolution):
-        yield frame
-
-
-def _one_line(err: BaseException) -> str:
-    return " ".join(str(err).split()) or type(err).__name__
 
 
 # -- overlay ---------------------------------------------------------------------------
