@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from qdcli.agent.qdecomposition import QDecompositionAgent, transfer_weights
+from qdcli.agent.qdecomposition import QDecompositionAgent
+from qdcli.agent.weights import transfer_weights
 from qdcli.config import AgentConfig
 from qdcli.errors import QdError
 

@@ -13,7 +13,8 @@ from matplotlib.collections import PolyCollection, QuadMesh
 from typer.testing import CliRunner
 
 from qdcli.agent.weights import ModuleWeights, save_weights
-from qdcli.analysis import figures
+from qdcli.analysis import curve_figures, run_data, weight_figures
+from qdcli.analysis.drawn import write_drawn
 from qdcli.cli.app import _QdGroup
 from qdcli.cli.plot import register
 from qdcli.config import MODULE_NAMES, config_to_dict, load_config
@@ -117,8 +118,8 @@ def evaluate_run(root, name="pretrained", means=(50.0, 70.0), map_name="validati
     return write_run(root, name, "evaluate", seeds, meta={"weights": "results/pre"})
 
 
-def opts(**kw) -> figures.Options:
-    return figures.Options(**{"points": 4, "ci": "t", "n_boot": 200, **kw})
+def opts(**kw) -> curve_figures.Options:
+    return curve_figures.Options(**{"points": 4, "ci": "t", "n_boot": 200, **kw})
 
 
 def by_stem(drawn):
@@ -129,8 +130,8 @@ def by_stem(drawn):
 
 
 def test_training_curve_numbers_and_artists(tmp_path):
-    run = figures.load_run(train_run(tmp_path))
-    drawn = by_stem(figures.training_figures(run, figures.read_episodes(run), opts()))
+    run = run_data.load_run(train_run(tmp_path))
+    drawn = by_stem(curve_figures.training_figures(run, run_data.read_episodes(run), opts()))
     assert set(drawn) == {"train-training", "train-training-minmax"}
     data = drawn["train-training"].data
     np.testing.assert_allclose(data["step"], [500, 1000, 1500, 2000])
@@ -144,7 +145,7 @@ def test_training_curve_numbers_and_artists(tmp_path):
     (line,) = ax.get_lines()
     np.testing.assert_allclose(line.get_ydata(), 200.0)
     assert len([c for c in ax.collections if isinstance(c, PolyCollection)]) == 1
-    assert "deathmatch_practice" in ax.get_title() and ax.get_xlabel() == figures.STEP_LABEL
+    assert "deathmatch_practice" in ax.get_title() and ax.get_xlabel() == curve_figures.STEP_LABEL
     assert ax.get_legend().get_texts()[0].get_text() == "mean, 95% CI (3 seeds)"
     mm = drawn["train-training-minmax"].figure.axes[0]
     ys = [ln.get_ydata() for ln in mm.get_lines()]
@@ -153,9 +154,9 @@ def test_training_curve_numbers_and_artists(tmp_path):
 
 
 def test_bootstrap_curve_is_reproducible_and_brackets_the_mean(tmp_path):
-    run = figures.load_run(train_run(tmp_path))
-    a = figures.curve_frame(figures.read_episodes(run), opts(ci="bootstrap", seed=3))
-    b = figures.curve_frame(figures.read_episodes(run), opts(ci="bootstrap", seed=3))
+    run = run_data.load_run(train_run(tmp_path))
+    a = curve_figures.curve_frame(run_data.read_episodes(run), opts(ci="bootstrap", seed=3))
+    b = curve_figures.curve_frame(run_data.read_episodes(run), opts(ci="bootstrap", seed=3))
     pd.testing.assert_frame_equal(a, b)
     assert (a["lo"] >= 100).all() and (a["hi"] <= 300).all() and (a["lo"] < 200).all()
 
@@ -169,8 +170,10 @@ def test_rotation_run_has_one_panel_per_map(tmp_path):
             eval_rows("rot", "rotate", s, [1.0, 2.0]))
         for s in range(2)
     }  # fmt: skip
-    run = figures.load_run(write_run(tmp_path, "rot", "rotate", seeds))
-    drawn = by_stem(figures.training_figures(run, figures.read_episodes(run), opts(points=3)))
+    run = run_data.load_run(write_run(tmp_path, "rot", "rotate", seeds))
+    drawn = by_stem(
+        curve_figures.training_figures(run, run_data.read_episodes(run), opts(points=3))
+    )
     assert set(drawn) == {"rot-rotation", "rot-training", "rot-training-minmax"}
     fig = drawn["rot-rotation"].figure
     visible = [ax for ax in fig.axes if ax.get_visible()]
@@ -184,8 +187,8 @@ def test_rotation_run_has_one_panel_per_map(tmp_path):
 
 
 def test_pretrain_run_has_one_panel_per_module(tmp_path):
-    run = figures.load_run(pretrain_run(tmp_path))
-    d = figures.pretrain_figure(run, figures.read_episodes(run), opts())
+    run = run_data.load_run(pretrain_run(tmp_path))
+    d = curve_figures.pretrain_figure(run, run_data.read_episodes(run), opts())
     visible = [ax for ax in d.figure.axes if ax.get_visible()]
     assert [ax.get_title() for ax in visible] == [f"{m} on {m}_map" for m in MODULE_NAMES]
     for i, m in enumerate(MODULE_NAMES):
@@ -200,7 +203,7 @@ def test_validation_offset_and_pretrained_line(tmp_path):
     train_run(tmp_path / "results", "ft", "finetune", final=(10, 20, 30), meta={"from": str(pre)})
     evaluate_run(tmp_path / "results")
     dirs = [tmp_path / "results" / n for n in ("pre", "train", "ft", "pretrained")]
-    drawn, notes = figures.figures_for_runs(dirs, opts())
+    drawn, notes = curve_figures.figures_for_runs(dirs, opts())
     assert notes == []
     d = by_stem(drawn)
     assert {"pre-pretrain", "validation", "validation-max"} <= set(d)
@@ -228,7 +231,7 @@ def test_validation_offset_and_pretrained_line(tmp_path):
 
 def test_finetune_without_pretrain_run_falls_back_with_a_note(tmp_path):
     ft = train_run(tmp_path, "ft", "finetune", meta={"from": str(tmp_path / "gone")})
-    drawn, notes = figures.figures_for_runs([ft], opts())
+    drawn, notes = curve_figures.figures_for_runs([ft], opts())
     data = by_stem(drawn)["validation"].data
     np.testing.assert_allclose(data["offset"], 5 * PRETRAIN_STEPS)
     assert len(notes) == 1 and "not found" in notes[0] and "5000" in notes[0]
@@ -237,7 +240,7 @@ def test_finetune_without_pretrain_run_falls_back_with_a_note(tmp_path):
 def test_pretrain_run_found_beside_the_finetune_run(tmp_path):
     pretrain_run(tmp_path, "pre", modules=("ammo", "shooting"))  # 2 modules x 1000 steps
     ft = train_run(tmp_path, "ft", "finetune", meta={"from": "somewhere/else/pre"})
-    drawn, notes = figures.figures_for_runs([ft], opts())
+    drawn, notes = curve_figures.figures_for_runs([ft], opts())
     assert notes == []
     np.testing.assert_allclose(by_stem(drawn)["validation"].data["offset"], 2 * PRETRAIN_STEPS)
 
@@ -246,12 +249,12 @@ def test_incompatible_eval_maps_name_both_runs(tmp_path):
     a = train_run(tmp_path, "a")
     b = train_run(tmp_path, "b", eval_map="deathmatch_practice")
     with pytest.raises(QdError, match=r"runs .*a and .*b were evaluated on different maps"):
-        figures.figures_for_runs([a, b], opts())
+        curve_figures.figures_for_runs([a, b], opts())
 
 
 def test_write_drawn_data_files_match(tmp_path):
-    drawn, _ = figures.figures_for_runs([train_run(tmp_path / "r")], opts())
-    files = figures.write_drawn(drawn, tmp_path / "out", ("png",))
+    drawn, _ = curve_figures.figures_for_runs([train_run(tmp_path / "r")], opts())
+    files = write_drawn(drawn, tmp_path / "out", ("png",))
     names = {f.name for f in files}
     for stem in ("train-training", "train-training-minmax", "validation", "validation-max"):
         assert {f"{stem}.png", f"{stem}.parquet", f"{stem}.csv"} <= names
@@ -289,7 +292,7 @@ def _weights_run(tmp_path, shooting_cells=None) -> Path:
 
 def test_weights_figures_polar_and_rays(tmp_path):
     path = _weights_run(tmp_path)
-    d = by_stem(figures.weights_figures(path))
+    d = by_stem(weight_figures.weights_figures(path))
     shoot = d["weights-ft-seed0-shooting"]
     polar = [ax for ax in shoot.figure.axes if ax.name == "polar"]
     assert len(polar) == 6  # one per action
@@ -299,14 +302,14 @@ def test_weights_figures_polar_and_rays(tmp_path):
     assert (row["dist_bin"], row["angle_bin"], row["weight"]) == (1, 2, 17.0)
     expl = d["weights-ft-seed0-exploration"]
     assert len(expl.data) == 6 * 54 + 6  # the bias column as feature 54
-    only = figures.weights_figures(path, module="shooting")
+    only = weight_figures.weights_figures(path, module="shooting")
     assert [x.stem for x in only] == ["weights-ft-seed0-shooting"]
 
 
 def test_wrong_shape_weights_are_refused(tmp_path):
     path = _weights_run(tmp_path, shooting_cells=50)
     with pytest.raises(QdError, match=r"'shooting' weights have shape \(6, 50\).*\(6, 60\)"):
-        figures.weights_figures(path)
+        weight_figures.weights_figures(path)
 
 
 # ------------------------------------------------------------------------------- CLI

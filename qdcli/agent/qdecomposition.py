@@ -61,7 +61,7 @@ def _sequential_sum_limit() -> int:
 _PY_SUM_MAX = _sequential_sum_limit()
 
 
-def _normalise_bias(index: int | None, n_features: int, where: str) -> int | None:
+def normalise_bias_index(index: int | None, n_features: int, where: str) -> int | None:
     """A bias column index in [0, n_features), accepting Python-style negatives."""
     if index is None:
         return None
@@ -71,49 +71,6 @@ def _normalise_bias(index: int | None, n_features: int, where: str) -> int | Non
     if not 0 <= i < n_features:
         raise QdError(f"{where}: bias index {index} is outside 0..{n_features - 1}")
     return i
-
-
-def transfer_weights(
-    src: np.ndarray,
-    src_bias_index: int | None,
-    dst_n_features: int,
-    dst_bias_index: int | None,
-    *,
-    fill: float = 0.0,
-) -> np.ndarray:
-    """Re-lay one module's weights from a source feature layout into a destination one.
-
-    Finetuning starts the combined agent from pretrained single-module agents. Both
-    layouts are "the module's grid features in the same order, plus optionally one
-    constant bias feature at some column"; only the bias differs: pretraining uses it
-    (thesis 6.3), the combined agent may not.
-
-    src: (n_actions, n_src) weights; src_bias_index: its bias column or None.
-    dst_n_features: the destination's feature count; dst_bias_index: its bias column or None.
-    fill: the destination bias weights when the source has no bias column. 0 keeps every
-        Q value of the source exactly (a weight on an always-on feature shifts Q).
-    Returns a new float64 array (n_actions, dst_n_features): the grid columns copied in
-    order, the source's bias column moved to dst_bias_index (kept) or dropped.
-    Raises QdError when the grid parts have different sizes.
-    """
-    src = np.asarray(src, dtype=np.float64)
-    if src.ndim != 2:
-        raise QdError(f"pretrained weights must be 2-D (actions, features), got shape {src.shape}")
-    n_actions, n_src = src.shape
-    sb = _normalise_bias(src_bias_index, n_src, "source weights")
-    db = _normalise_bias(dst_bias_index, dst_n_features, "destination layout")
-    src_grid = n_src - (sb is not None)
-    dst_grid = dst_n_features - (db is not None)
-    if src_grid != dst_grid:
-        raise QdError(
-            f"pretrained weights have {src_grid} grid features (+bias: {sb is not None}), "
-            f"the agent's module expects {dst_grid} (+bias: {db is not None})"
-        )
-    grid = src if sb is None else np.delete(src, sb, axis=1)
-    if db is None:
-        return np.ascontiguousarray(grid)
-    bias = src[:, sb] if sb is not None else np.full(n_actions, float(fill))
-    return np.insert(grid, db, bias, axis=1)
 
 
 class QDecompositionAgent:
@@ -167,7 +124,7 @@ class QDecompositionAgent:
         self._gamma = float(gamma)
         self._init_weight = float(init_weight)
         self._bias = tuple(
-            _normalise_bias(b, n, f"module '{name}'")
+            normalise_bias_index(b, n, f"module '{name}'")
             for b, n, name in zip(bias_index, sizes, names, strict=True)
         )
         self._rng = rng

@@ -17,8 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
+from qdcli.agent.modules import Module
+from qdcli.agent.qdecomposition import normalise_bias_index
 from qdcli.atomic import write_bytes
-from qdcli.config import ModuleConfig
+from qdcli.config import Config, ModuleConfig
 from qdcli.errors import QdError
 
 FORMAT = "qd-weights/1"
@@ -110,3 +112,58 @@ def check_compatible(
             "grid than the config's (incompatible weights)"
         )
     return stored
+
+
+def transfer_weights(
+    src: np.ndarray,
+    src_bias_index: int | None,
+    dst_n_features: int,
+    dst_bias_index: int | None,
+    *,
+    fill: float = 0.0,
+) -> np.ndarray:
+    """Re-lay one module's weights from a source feature layout into a destination one.
+
+    Finetuning starts the combined agent from pretrained single-module agents. Both
+    layouts are "the module's grid features in the same order, plus optionally one
+    constant bias feature at some column"; only the bias differs: pretraining uses it
+    (thesis 6.3), the combined agent may not.
+
+    src: (n_actions, n_src) weights; src_bias_index: its bias column or None.
+    dst_n_features: the destination's feature count; dst_bias_index: its bias column or None.
+    fill: the destination bias weights when the source has no bias column. 0 keeps every
+        Q value of the source exactly (a weight on an always-on feature shifts Q).
+    Returns a new float64 array (n_actions, dst_n_features): the grid columns copied in
+    order, the source's bias column moved to dst_bias_index (kept) or dropped.
+    Raises QdError when the grid parts have different sizes.
+    """
+    src = np.asarray(src, dtype=np.float64)
+    if src.ndim != 2:
+        raise QdError(f"pretrained weights must be 2-D (actions, features), got shape {src.shape}")
+    n_actions, n_src = src.shape
+    sb = normalise_bias_index(src_bias_index, n_src, "source weights")
+    db = normalise_bias_index(dst_bias_index, dst_n_features, "destination layout")
+    src_grid = n_src - (sb is not None)
+    dst_grid = dst_n_features - (db is not None)
+    if src_grid != dst_grid:
+        raise QdError(
+            f"pretrained weights have {src_grid} grid features (+bias: {sb is not None}), "
+            f"the agent's module expects {dst_grid} (+bias: {db is not None})"
+        )
+    grid = src if sb is None else np.delete(src, sb, axis=1)
+    if db is None:
+        return np.ascontiguousarray(grid)
+    bias = src[:, sb] if sb is not None else np.full(n_actions, float(fill))
+    return np.insert(grid, db, bias, axis=1)
+
+
+def load_init_weights(path: Path, cfg: Config, modules: list[Module]) -> list[np.ndarray]:
+    """Weights for `modules` from a weights file, checked against the config and
+    converted to each module's layout (the pretrain bias column dropped or kept)."""
+    file = load_weights(path)
+    out = []
+    for m in modules:
+        stored = check_compatible(file, path, cfg.game.actions, cfg.modules[m.name])
+        src_bias = stored.weights.shape[1] - 1 if stored.bias else None
+        out.append(transfer_weights(stored.weights, src_bias, m.n_features, m.layout.bias_index))
+    return out

@@ -24,7 +24,7 @@ from rich.table import Table
 from rich.text import Text
 
 from qdcli.analysis import stats
-from qdcli.analysis.figures import load_run
+from qdcli.analysis.run_data import load_run
 from qdcli.config import MODULE_NAMES
 from qdcli.errors import QdError
 from qdcli.run.logs import EPISODES, EVALS, read_run

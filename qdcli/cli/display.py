@@ -9,7 +9,7 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from qdcli.run.runner import Progress
+from qdcli.run.progress import Progress
 
 
 class _Row:

@@ -184,12 +184,12 @@ def run(
 
 
 def _plot_and_summarize(grid: Grid) -> None:
-    from qdcli.analysis import figures
+    from qdcli.analysis import curve_figures
     from qdcli.analysis import summary as sm
 
     dirs = grid_run_dirs(grid)
     out = grid.root / "figures"
-    res = figures.plot_runs(dirs, out, ("png", "svg"), figures.Options())
+    res = curve_figures.plot_runs(dirs, out, ("png", "svg"), curve_figures.Options())
     for note in res.notes:
         typer.echo(f"note: {note}", err=True)
     typer.echo(f"wrote {len(res.files)} figure files to {out}")

@@ -48,17 +48,19 @@ def plot(
     Training curves, rotation and pretrain panels, the validation comparison; each
     figure's data is written beside it as Parquet and CSV.
     """
-    from qdcli.analysis import figures
+    from qdcli.analysis import curve_figures, drawn, weight_figures
 
-    fmts = figures.parse_formats(formats)
+    fmts = drawn.parse_formats(formats)
     if weights is None and (module is not None or config is not None):
         raise QdError("--module and --config only apply with --weights FILE")
     results = []
     if weights is not None:
-        results.append(figures.plot_weights(weights, out, fmts, module=module, config=config))
+        results.append(
+            weight_figures.plot_weights(weights, out, fmts, module=module, config=config)
+        )
     if runs or weights is None:
-        options = figures.Options(points=points, ci=ci, seed=seed)
-        results.append(figures.plot_runs(runs or [], out, fmts, options))
+        options = curve_figures.Options(points=points, ci=ci, seed=seed)
+        results.append(curve_figures.plot_runs(runs or [], out, fmts, options))
     for res in results:
         for note in res.notes:
             typer.echo(f"note: {note}", err=True)

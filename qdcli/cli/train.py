@@ -14,6 +14,7 @@ from qdcli.cli.display import RunDisplay
 from qdcli.config import MAP_NAMES, MODULE_NAMES, Config, load_config, override
 from qdcli.errors import QdError
 from qdcli.run.backends import check_backend, run_tasks
+from qdcli.run.evaluation import check_eval_task
 from qdcli.run.logs import read_run
 from qdcli.run.plan import (
     RunPlan,
@@ -26,7 +27,7 @@ from qdcli.run.plan import (
     read_run_toml,
     seeds_from,
 )
-from qdcli.run.runner import EvalTask, check_eval_task
+from qdcli.run.tasks import EvalTask
 
 ConfigOpt = Annotated[Path, typer.Option("--config", help="Experiment config (TOML).")]
 SeedsOpt = Annotated[

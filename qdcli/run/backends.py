@@ -69,7 +69,9 @@ from pathlib import Path
 from qdcli.errors import QdError
 from qdcli.run.checkpoint import load_checkpoint
 from qdcli.run.logs import seed_dir
-from qdcli.run.runner import EvalTask, Progress, SeedTask, run_seed, with_core
+from qdcli.run.progress import Progress
+from qdcli.run.seed_loop import run_seed
+from qdcli.run.tasks import EvalTask, SeedTask, with_core
 
 BACKENDS = ("local", "ray")
 MAX_POOL_RESTARTS = 3  # local: fresh pools after a worker died, per run_tasks call

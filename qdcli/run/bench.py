@@ -133,7 +133,8 @@ def bench_training(cfg: Config, map_name: str, steps: int, core: int) -> float:
 def _train_recorded(cfg: Config, map_name: str, steps: int, core: int):
     """(training steps/s, the episodes played as [(engine seed, actions)])."""
     from qdcli.run.plan import method_phases
-    from qdcli.run.runner import SeedTask, run_seed
+    from qdcli.run.seed_loop import run_seed
+    from qdcli.run.tasks import SeedTask
 
     cfg = replace(cfg, checkpoint_every=10**9)
     phase = replace(method_phases(cfg, "train")[0], maps=(map_name,), steps=steps)

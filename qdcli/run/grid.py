@@ -20,6 +20,7 @@ from pathlib import Path
 from qdcli.config import Config, ExperimentConfig, ExperimentRun, load_config, override
 from qdcli.errors import QdError
 from qdcli.run.checkpoint import load_checkpoint
+from qdcli.run.evaluation import check_eval_task
 from qdcli.run.logs import EVALS, log_path, seed_dir
 from qdcli.run.plan import (
     RunPlan,
@@ -29,7 +30,7 @@ from qdcli.run.plan import (
     read_run_toml,
     stored_form,
 )
-from qdcli.run.runner import EvalTask, check_eval_task
+from qdcli.run.tasks import EvalTask
 
 SEED_STATES = ("done", "running", "missing")
 
@@ -108,7 +109,7 @@ def load_grid_config(path: Path) -> Config:
 
 def _evals_per_phase(steps: int, every: int) -> int:
     """Evaluations of one phase: before training, every `every` steps, and at the end
-    (as runner._Seed._evals_due counts them)."""
+    (as seed_loop._Seed._evals_due counts them)."""
     if every <= 0:
         return 2
     return 1 + steps // every + (1 if steps % every else 0)

@@ -21,7 +21,7 @@ from qdcli.atomic import write_bytes
 from qdcli.config import MODULE_NAMES, Config, MapConfig, ScoreRule, config_to_dict
 from qdcli.errors import QdError
 from qdcli.run.logs import seed_dir
-from qdcli.run.runner import Phase, SeedTask
+from qdcli.run.tasks import Phase, SeedTask
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 

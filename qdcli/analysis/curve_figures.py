@@ -18,37 +18,36 @@ Which figures a run gives (method from its run.toml):
                          training step in one axes (Figs 15, 16); finetune runs shifted
                          right by their pretraining steps, evaluate runs (a frozen agent,
                          e.g. the pretrained one) as a horizontal reference line.
-Weights files give weights-<run>-seed<k>-<module> (Fig 18).
+Weights files are drawn by `weight_figures` (Fig 18).
 """
 
 from __future__ import annotations
 
-import io
 import math
-import tempfile
-import time
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from matplotlib.figure import Figure
 
 from qdcli.analysis import plots, stats
-from qdcli.atomic import write_bytes
+from qdcli.analysis.drawn import Drawn, PlotResult, write_drawn
+from qdcli.analysis.run_data import (
+    FINETUNE_METHODS,
+    ROTATION_METHODS,
+    Run,
+    load_run,
+    pretrain_offset,
+    read_episodes,
+    read_evals,
+)
 from qdcli.config import MODULE_NAMES
 from qdcli.errors import QdError
-from qdcli.run.logs import EPISODES, EVALS, read_run, run_files
-from qdcli.run.plan import read_run_toml
 
-FORMATS = ("png", "svg", "pdf")
 STEP_LABEL = "learning steps"
-ROTATION_METHODS = ("rotate", "finetune_rotate")
-FINETUNE_METHODS = ("finetune", "finetune_rotate")
+
 CURVE_COLUMNS = ("step", "mean", "lo", "hi", "min", "max", "seeds")
-_EPISODE_COLUMNS = ["seed", "phase", "map", "step_end", "score", "end_reason"]
-_EVAL_COLUMNS = ["seed", "phase", "map", "eval_index", "train_step", "score"]
 
 
 @dataclass(frozen=True)
@@ -73,103 +72,6 @@ class Options:
     @property
     def band(self) -> str:
         return f"{self.confidence:.0%} CI"
-
-
-@dataclass(frozen=True)
-class Run:
-    path: Path
-    name: str
-    method: str
-    meta: dict  # run.toml's [run] table
-    config: dict  # run.toml's [config] table (the resolved config)
-
-
-@dataclass
-class Drawn:
-    """One figure and the tidy table of the numbers it shows."""
-
-    stem: str
-    figure: Figure
-    data: pd.DataFrame
-
-
-@dataclass
-class PlotResult:
-    files: list[Path] = field(default_factory=list)
-    notes: list[str] = field(default_factory=list)  # things the user should know
-
-
-# ------------------------------------------------------------------------------ runs
-
-
-def load_run(path: Path) -> Run:
-    """A run directory's identity: name, method, [run] and [config] tables of run.toml.
-
-    Raises QdError if it is not a directory or has neither a run.toml nor any logs (a
-    run.toml-less folder of logs is accepted; its method is read from the logs).
-    """
-    path = Path(path)
-    if not path.is_dir():
-        raise QdError(f"{path}: no such run directory")
-    if (path / "run.toml").is_file():
-        toml = read_run_toml(path)
-        meta, config = toml.get("run", {}), toml.get("config", {})
-        method = meta.get("method")
-    else:
-        meta, config, method = {}, {}, None
-    if not method:
-        table = EPISODES if run_files(path, EPISODES) else EVALS
-        methods = read_run(path, table, ["method"])["method"].unique()
-        if len(methods) != 1:
-            raise QdError(f"{path}: logs hold methods {sorted(methods)}; expected exactly one")
-        method = str(methods[0])
-    return Run(path, meta.get("name") or path.name, method, meta, config)
-
-
-def read_episodes(run: Run) -> pd.DataFrame:
-    """A run's complete training episodes. An episode cut short by the end of the step
-    budget (end_reason "budget") is left out: its partial score is not an episode's."""
-    df = read_run(run.path, EPISODES, _EPISODE_COLUMNS)
-    if df.empty:
-        raise QdError(f"{run.path}: episode logs hold no rows")
-    if "end_reason" in df:
-        df = df[df["end_reason"] != "budget"].reset_index(drop=True)
-    return df
-
-
-def read_evals(run: Run) -> pd.DataFrame:
-    df = read_run(run.path, EVALS, _EVAL_COLUMNS)
-    if df.empty:
-        raise QdError(f"{run.path}: evaluation logs hold no rows")
-    return df
-
-
-def pretrain_offset(run: Run) -> tuple[int, str | None]:
-    """Learning steps a finetune run's weights had before it started (Figure 15's shift).
-
-    = the --from pretrain run's methods.pretrain.steps x its number of modules (each
-    module is one phase with its own step counter). If that run.toml is not found (the
-    stored path, or a sibling of this run with the same name), falls back to this run's
-    own config methods.pretrain.steps x 5 and returns a note saying so.
-    """
-    src = run.meta.get("from")
-    if src:
-        for cand in (Path(src), run.path.parent / Path(src).name):
-            if (cand / "run.toml").is_file():
-                toml = read_run_toml(cand)
-                steps = toml.get("config", {}).get("methods", {}).get("pretrain", {}).get("steps")
-                if steps is not None:
-                    modules = toml.get("run", {}).get("modules") or MODULE_NAMES
-                    return int(steps) * len(modules), None
-    steps = run.config.get("methods", {}).get("pretrain", {}).get("steps")
-    where = f"pretrain run {src!r} not found" if src else "no --from run recorded"
-    if steps is None:
-        return 0, f"{run.name}: {where} and no methods.pretrain.steps in its config: not shifted"
-    offset = int(steps) * len(MODULE_NAMES)
-    return offset, (
-        f"{run.name}: {where}; shifted by its config's methods.pretrain.steps x "
-        f"{len(MODULE_NAMES)} = {offset} steps"
-    )
 
 
 # ------------------------------------------------------------------------ aggregation
@@ -494,232 +396,8 @@ def figures_for_runs(run_dirs: Sequence[Path], options: Options) -> tuple[list[D
     return drawn, notes
 
 
-# --------------------------------------------------------------------------- weights
-
-
-def _weights_config(path: Path, config: Path | None) -> tuple[dict, str]:
-    if config is not None:
-        from qdcli.config import config_to_dict, load_config
-
-        return config_to_dict(load_config(config)), str(config)
-    run_dir = path.resolve().parent.parent
-    if not (run_dir / "run.toml").is_file():
-        raise QdError(
-            f"{path}: no run.toml two levels up ({run_dir}/run.toml) to read the grid "
-            "shapes from; pass --config"
-        )
-    cfg = read_run_toml(run_dir).get("config", {})
-    if not cfg.get("modules"):
-        raise QdError(f"{run_dir}/run.toml: has no [config.modules] to read grid shapes from")
-    return cfg, str(run_dir / "run.toml")
-
-
-def _weights_source(path: Path) -> tuple[str, str]:
-    """(file stem, title words) for <run>/seed=<k>/weights.npz or any other file."""
-    if path.parent.name.startswith("seed="):
-        run, seed = path.parent.parent.name, path.parent.name.split("=", 1)[1]
-        return f"weights-{run}-seed{seed}", f"run {run}, seed {seed}"
-    return f"weights-{path.stem}", path.name
-
-
-def weights_figures(
-    path: Path, *, module: str | None = None, config: Path | None = None
-) -> list[Drawn]:
-    """Figure 18: one figure per module of a weights file, one panel per action.
-
-    Object-grid modules are drawn as polar wedge grids (`plots.weights_polar`), the
-    exploration module's distance grid as ray x distance heatmaps (`plots.weights_rays`).
-    Grid shapes come from `config` (an experiment TOML) or the run.toml of the run the
-    file belongs to (<run>/seed=<k>/weights.npz). A matrix whose shape does not fit
-    the config's grid is refused with one line.
-    """
-    from qdcli.agent.weights import load_weights
-
-    path = Path(path)
-    wf = load_weights(path)
-    cfg, source = _weights_config(path, config)
-    if module is not None and module not in wf.modules:
-        raise QdError(
-            f"--module: {path} has no weights for {module!r} (it has {', '.join(wf.modules)})"
-        )
-    fov = float(cfg.get("game", {}).get("fov", 90.0))
-    actions = list(wf.actions)
-    out = []
-    for name in [module] if module else list(wf.modules):
-        mw = wf.modules[name]
-        grid = cfg.get("modules", {}).get(name, {}).get("grid")
-        if grid is None:
-            raise QdError(f"{source}: no grid for module {name!r} (weights file {path})")
-        if grid.get("type") == "distance":
-            cells, shape = grid["rays"] * grid["bins"], f"rays={grid['rays']} x bins={grid['bins']}"
-        else:
-            cells = grid["n_dist"] * grid["n_angle"]
-            shape = f"n_dist={grid['n_dist']} x n_angle={grid['n_angle']}"
-        w = mw.weights
-        if w.shape[0] != len(actions) or w.shape[1] not in (cells, cells + 1):
-            raise QdError(
-                f"{path}: module {name!r} weights have shape {w.shape}, but {source} gives "
-                f"a {shape} grid: expected ({len(actions)}, {cells}) or "
-                f"({len(actions)}, {cells + 1}) with bias"
-            )
-        stem, words = _weights_source(path)
-        stem, title = f"{stem}-{name}", f"{name} module weights ({words})"
-        if grid.get("type") == "distance":
-            fig = plots.weights_rays(
-                w,
-                rays=grid["rays"],
-                bins=grid["bins"],
-                max_dist=grid["max_dist"],
-                action_names=actions,
-                title=title,
-            )
-            a_idx, ray, dbin = np.unravel_index(
-                np.arange(len(actions) * cells), (len(actions), grid["rays"], grid["bins"])
-            )
-            cols = {"ray": ray, "dist_bin": dbin}
-        else:
-            fig = plots.weights_polar(
-                w,
-                n_dist=grid["n_dist"],
-                n_angle=grid["n_angle"],
-                fov=fov,
-                max_r=grid["max_r"],
-                action_names=actions,
-                title=title,
-            )
-            a_idx, dbin, abin = np.unravel_index(
-                np.arange(len(actions) * cells), (len(actions), grid["n_dist"], grid["n_angle"])
-            )
-            cols = {"dist_bin": dbin, "angle_bin": abin}
-        data = pd.DataFrame(
-            {
-                "module": name,
-                "action": np.asarray(actions)[a_idx],
-                "feature": (np.arange(len(actions) * cells) % cells),
-                **cols,
-                "weight": w[:, :cells].ravel(),
-            }
-        )
-        if w.shape[1] == cells + 1:
-            bias = pd.DataFrame(
-                {"module": name, "action": actions, "feature": cells, "weight": w[:, cells]}
-            )
-            data = pd.concat([data, bias], ignore_index=True)
-        out.append(Drawn(stem, fig, data))
-    return out
-
-
-# ---------------------------------------------------------------------------- output
-
-
-def parse_formats(text: str) -> tuple[str, ...]:
-    fmts = tuple(dict.fromkeys(f.strip().lower() for f in text.split(",") if f.strip()))
-    bad = [f for f in fmts if f not in FORMATS]
-    if not fmts or bad:
-        raise QdError(
-            f"--format: expected a comma-separated subset of {','.join(FORMATS)}, got {text!r}"
-        )
-    return fmts
-
-
-def write_drawn(drawn: Sequence[Drawn], out: Path, formats: Sequence[str]) -> list[Path]:
-    """Save every figure as <out>/<stem>.<fmt> and its data as <stem>.parquet and .csv."""
-    out = Path(out)
-    written: list[Path] = []
-    for d in drawn:
-        written += plots.save(d.figure, out / d.stem, formats)
-        buf = io.BytesIO()
-        d.data.to_parquet(buf, index=False)
-        for suffix, payload in (
-            (".parquet", buf.getvalue()),
-            (".csv", d.data.to_csv(index=False).encode()),
-        ):
-            target = out / f"{d.stem}{suffix}"
-            write_bytes(target, payload)
-            target.chmod(0o644)
-            written.append(target)
-    return written
-
-
 def plot_runs(
     run_dirs: Sequence[Path], out: Path, formats: Sequence[str], options: Options
 ) -> PlotResult:
     drawn, notes = figures_for_runs(run_dirs, options)
     return PlotResult(write_drawn(drawn, out, formats), notes)
-
-
-def plot_weights(
-    path: Path,
-    out: Path,
-    formats: Sequence[str],
-    *,
-    module: str | None = None,
-    config: Path | None = None,
-) -> PlotResult:
-    return PlotResult(
-        write_drawn(weights_figures(path, module=module, config=config), out, formats)
-    )
-
-
-# ----------------------------------------------------------------------------- bench
-
-
-def _synthetic_episodes(n_episodes: int, seed: int, rng: np.random.Generator):
-    import pyarrow as pa
-
-    from qdcli.run.logs import EPISODE_SCHEMA
-
-    steps = rng.integers(50, 250, n_episodes)
-    end = np.cumsum(steps)
-    cols = {}
-    for f in EPISODE_SCHEMA:
-        if pa.types.is_floating(f.type):
-            cols[f.name] = rng.random(n_episodes)
-        elif pa.types.is_integer(f.type):
-            cols[f.name] = np.zeros(n_episodes, dtype=np.int64)
-        else:
-            cols[f.name] = np.full(n_episodes, "x", dtype=object)
-    cols.update(
-        run="bench",
-        method="train",
-        phase="train",
-        map=np.full(n_episodes, "deathmatch_practice", dtype=object),
-        seed=np.full(n_episodes, seed, dtype=np.int64),
-        episode=np.arange(n_episodes, dtype=np.int64),
-        step_start=end - steps,
-        step_end=end,
-        steps=steps,
-        score=100.0 * rng.poisson(3.0 + 5.0 * end / end[-1]),
-    )
-    return pa.table(
-        {
-            k: (np.full(n_episodes, v, dtype=object) if isinstance(v, str) else v)
-            for k, v in cols.items()
-        },
-        schema=EPISODE_SCHEMA,
-    )
-
-
-def bench_aggregation(n_seeds: int = 20, n_episodes: int = 100_000, points: int = 100) -> dict:
-    """Time reading + aggregating one training curve of a synthetic run on disk.
-
-    n_episodes per seed, every EPISODE_SCHEMA column filled (so column pruning matters).
-    Returns {"rows", "read_s", "aggregate_s", "total_s"}; writing is not timed.
-    """
-    import pyarrow.parquet as pq
-
-    rng = np.random.default_rng(0)
-    with tempfile.TemporaryDirectory(prefix="qd-bench-") as tmp:
-        run_dir = Path(tmp) / "bench"
-        for s in range(n_seeds):
-            (run_dir / f"seed={s}").mkdir(parents=True)
-            pq.write_table(
-                _synthetic_episodes(n_episodes, s, rng), run_dir / f"seed={s}" / "episodes.parquet"
-            )
-        t0 = time.perf_counter()
-        df = read_run(run_dir, EPISODES, _EPISODE_COLUMNS)
-        t1 = time.perf_counter()
-        frame = curve_frame(df, Options(points=points))
-        t2 = time.perf_counter()
-    assert len(frame) == points
-    return {"rows": len(df), "read_s": t1 - t0, "aggregate_s": t2 - t1, "total_s": t2 - t0}

@@ -1,10 +1,5 @@
 """One seed's run: phases of training with periodic frozen evaluation, logs, checkpoints.
 
-A seed task is a sequence of phases. `qd train`, `rotate` and `finetune` have one
-phase; `qd pretrain --module all` has one phase per module (each a single-module agent
-on its own map), run back to back in the same seed so that seed k's pretrained weights
-for all five modules land in one `seed=<k>/weights.npz` for `finetune --from`.
-
 The loop is the thesis's Algorithm 3 with the Dopamine split: the runner owns the
 episode loop, evaluation, checkpoints and logs; the agent only chooses and learns.
 
@@ -17,75 +12,27 @@ Resuming from a checkpoint therefore replays exactly what an uninterrupted run d
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from qdcli.agent import schedules
-from qdcli.agent.modules import NO_EVENTS, Module, StepEvents, build_modules, step_events
-from qdcli.agent.qdecomposition import QDecompositionAgent, transfer_weights
-from qdcli.agent.weights import ModuleWeights, check_compatible, load_weights, module_fingerprint
+from qdcli.agent.modules import NO_EVENTS, Module, build_modules, step_events
+from qdcli.agent.qdecomposition import QDecompositionAgent
+from qdcli.agent.weights import ModuleWeights, load_init_weights, module_fingerprint
 from qdcli.agent.weights import save_weights as write_weights_file
-from qdcli.config import MODULE_NAMES, Config, DistanceGrid, MapConfig, Schedule
+from qdcli.config import MODULE_NAMES, DistanceGrid
 from qdcli.errors import EngineCrash, QdError
 from qdcli.run.checkpoint import load_checkpoint, save_checkpoint
+from qdcli.run.episode import EpisodeTally, explorer_module, play_episode
+from qdcli.run.evaluation import run_evaluation
 from qdcli.run.logs import EPISODES, EVALS, log_path, read_log, seed_dir, write_log
-from qdcli.run.trace import TraceRow, default_trace_path, write_trace
-from qdcli.world.session import GameSession, RaySpec, episode_seed, resolve_wad
+from qdcli.run.progress import Progress, ProgressFn
+from qdcli.run.tasks import EvalTask, Phase, SeedTask, map_for_episode, total_steps
+from qdcli.world.session import GameSession, RaySpec, episode_seed
 
 MAX_ENGINE_RESTARTS = 3
-
-
-@dataclass(frozen=True)
-class Phase:
-    """One stretch of training of one agent."""
-
-    name: str  # the module pretrained, else the method
-    modules: tuple[str, ...]
-    maps: tuple[str, ...]  # one map, or the rotation sequence
-    episodes_per_map: int  # rotation period (0: single map)
-    steps: int
-    alpha: Schedule
-    epsilon: Schedule
-    bias: bool
-    eval_map: str
-    init_weights: Path | None = None  # start from these (finetune); None: init_weight
-
-
-@dataclass(frozen=True)
-class SeedTask:
-    """Everything a worker needs to run one seed; picklable."""
-
-    run_dir: Path
-    run: str
-    method: str
-    seed: int
-    config: Config
-    phases: tuple[Phase, ...]
-    eval_every: int
-    eval_episodes: int
-    eval_epsilon: float
-    core: int | None = None
-
-
-@dataclass
-class Progress:
-    """What a seed reports to the display: called often, must stay cheap."""
-
-    seed: int
-    phase: str
-    step: int  # learning steps done, all phases
-    total: int  # learning steps planned, all phases
-    episodes: int
-    last_score: float | None = None
-    last_eval: float | None = None
-    done: bool = False
-    note: str = ""
-
-
-ProgressFn = Callable[[Progress], None]
 
 
 @dataclass
@@ -102,51 +49,6 @@ class _SeedState:
     episode_rows: list[dict] = field(default_factory=list)
     eval_rows: list[dict] = field(default_factory=list)
     done: bool = False
-
-
-def total_steps(task: SeedTask) -> int:
-    return sum(p.steps for p in task.phases)
-
-
-def map_for_episode(phase: Phase, episode_in_phase: int) -> str:
-    """Rotation: `episodes_per_map` episodes on each map in turn, cycling."""
-    if phase.episodes_per_map <= 0 or len(phase.maps) == 1:
-        return phase.maps[0]
-    return phase.maps[(episode_in_phase // phase.episodes_per_map) % len(phase.maps)]
-
-
-@dataclass
-class EpisodeTally:
-    """What an episode has added up so far: the inputs of every map's score rule."""
-
-    health: int = 0  # pickups by kind
-    armor: int = 0
-    ammo: int = 0
-    kills: int = 0
-    shots: int = 0
-    exploration: float = 0.0  # the exploration reward without the living penalty
-
-    def add(self, ev: StepEvents, explorer: Module | None) -> None:
-        self.health += ev.pickups_health
-        self.armor += ev.pickups_armor
-        self.ammo += ev.pickups_ammo
-        self.kills += ev.kills
-        self.shots += ev.shots
-        if explorer is not None:
-            self.exploration += explorer.exploration_progress
-
-    def score(self, map_cfg: MapConfig) -> float:
-        rule = map_cfg.score
-        return (
-            rule.items * (self.health + self.armor + self.ammo)
-            + rule.kills * self.kills
-            + rule.shots * self.shots
-            + rule.exploration * self.exploration
-        )
-
-
-def _explorer(modules: list[Module]) -> Module | None:
-    return next((m for m in modules if m.name == "exploration"), None)
 
 
 class _Seed:
@@ -342,7 +244,7 @@ class _Seed:
         tally = EpisodeTally()
         evaluated = False
         end_reason = "budget"
-        explorer = _explorer(modules)
+        explorer = explorer_module(modules)
         value = schedules.value
         alpha_schedule, epsilon_schedule, phase_steps = phase.alpha, phase.epsilon, phase.steps
         step, attack = session.step, self.attack
@@ -481,88 +383,6 @@ class _Seed:
         )
 
 
-def play_episode(
-    session: GameSession,
-    modules: list[Module],
-    agent: QDecompositionAgent,
-    attack: int,
-    *,
-    seed: int,
-    epsilon: float,
-    rng: np.random.Generator,
-    record: Path | None = None,
-) -> dict:
-    """One frozen-weights episode; returns the evaluation columns of its log row.
-
-    record: a `.lmp` path: the engine records a demo there and a step trace is written
-    beside it (`<stem>.trace.csv`, see `write_trace`) for `qd replay`'s overlay.
-    """
-    t0 = time.perf_counter()
-    obs = session.new_episode(seed, record=record)
-    for m in modules:
-        m.reset(obs)
-    tally = EpisodeTally()
-    explorer = _explorer(modules)
-    trace: list[TraceRow] = []
-    actions = session.game_cfg.actions
-    steps = 0
-    while not obs.done:
-        features = [m.features(obs) for m in modules]
-        a = agent.act(features, epsilon, rng=rng)
-        obs2 = session.step(a)
-        ev = step_events(obs, obs2, a, attack)
-        for m in modules:  # rewards keep module state (the exploration circle) current
-            m.reward(obs, obs2, ev)
-        tally.add(ev, explorer)
-        if record is not None:
-            top = _top_module(agent, features, a)
-            score = tally.score(session.map)
-            trace.append(TraceRow(steps, session.episode_tic(), a, actions[a], top, score))
-        obs = obs2
-        steps += 1
-    if record is not None:
-        meta = {
-            "map": session.map.name,
-            "wad": resolve_wad(session.map),
-            "lump": session.map.lump,
-            "frameskip": session.frameskip,
-            "seed": seed,
-        }
-        write_trace(default_trace_path(record), meta, trace)
-    return {
-        "map": session.map.name,
-        "score": tally.score(session.map),
-        "kills": tally.kills,
-        "steps": steps,
-        "end_reason": obs.end_reason,
-        "wall_s": time.perf_counter() - t0,
-    }
-
-
-def _top_module(agent: QDecompositionAgent, features, action: int) -> str:
-    """The module that wanted `action` most: the largest advantage Q_j(s,a) - mean_a' Q_j
-    among modules that see something (have an active feature)."""
-    q = agent.module_q(features)
-    advantage = q[:, action] - q.mean(axis=1)
-    best, name = -np.inf, ""
-    for j, f in enumerate(features):
-        if len(f) and advantage[j] > best:
-            best, name = advantage[j], agent.module_names[j]
-    return name
-
-
-def load_init_weights(path: Path, cfg: Config, modules: list[Module]) -> list[np.ndarray]:
-    """Weights for `modules` from a weights file, checked against the config and
-    converted to each module's layout (the pretrain bias column dropped or kept)."""
-    file = load_weights(path)
-    out = []
-    for m in modules:
-        stored = check_compatible(file, path, cfg.game.actions, cfg.modules[m.name])
-        src_bias = stored.weights.shape[1] - 1 if stored.bias else None
-        out.append(transfer_weights(stored.weights, src_bias, m.n_features, m.layout.bias_index))
-    return out
-
-
 def run_seed(
     task: SeedTask | EvalTask, progress: ProgressFn | None = None, *, session_factory=GameSession
 ) -> None:
@@ -589,121 +409,3 @@ def _read_rows(path: Path) -> list[dict]:
 def _append_event(folder: Path, text: str) -> None:
     with open(folder / "events.log", "a") as f:
         f.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {text}\n")
-
-
-def with_core(task: SeedTask, core: int | None) -> SeedTask:
-    return replace(task, core=core)
-
-
-@dataclass(frozen=True)
-class EvalTask:
-    """Frozen weights from a file, `episodes` episodes on one map (`qd evaluate`)."""
-
-    run_dir: Path
-    run: str
-    seed: int
-    config: Config
-    weights: Path
-    map: MapConfig
-    episodes: int
-    epsilon: float
-    core: int | None = None
-    record_dir: Path | None = None
-
-
-def run_evaluation(task: EvalTask, progress: ProgressFn | None = None) -> None:
-    """Evaluate the combined agent of a weights file; writes seed=<k>/evals.parquet.
-
-    A pretrain run's weights are converted exactly as `finetune` converts them (each
-    module's bias column dropped when the finetune method has no bias), so the
-    "pretrained only" line is the finetune runs' starting point.
-    """
-    progress = progress or (lambda p: None)
-    cfg = task.config
-    out = log_path(task.run_dir, task.seed, EVALS)
-    if out.exists():
-        progress(Progress(task.seed, "evaluate", task.episodes, task.episodes, 0, done=True))
-        return
-    bias = cfg.methods["finetune"].bias
-    file_modules = tuple(m for m in MODULE_NAMES if m in load_weights(task.weights).modules)
-    modules = build_modules(cfg.modules, file_modules, cfg.game.fov, bias)
-    agent = QDecompositionAgent(
-        [m.name for m in modules],
-        [m.n_features for m in modules],
-        len(cfg.game.actions),
-        gamma=cfg.agent.gamma,
-        init_weight=cfg.agent.init_weight,
-        bias_index=[m.layout.bias_index for m in modules],
-        rng=np.random.default_rng([task.seed, 0xE7A1]),
-    )
-    for m, w in zip(modules, load_init_weights(task.weights, cfg, modules), strict=True):
-        agent.set_weights(m.name, w)
-    rng = np.random.default_rng([task.seed, 0, 0, 0xE7A1])
-    attack = cfg.game.actions.index("ATTACK")
-    rays = cfg.modules["exploration"].grid
-    rows = []
-    with GameSession(
-        task.map,
-        cfg.game,
-        core=task.core,
-        rays=RaySpec.from_grid(rays) if isinstance(rays, DistanceGrid) else None,
-    ) as session:
-        for i in range(task.episodes):
-            record = None
-            if task.record_dir is not None:
-                task.record_dir.mkdir(parents=True, exist_ok=True)
-                record = task.record_dir / f"seed{task.seed}-ep{i}.lmp"
-            result = play_episode(
-                session,
-                modules,
-                agent,
-                attack,
-                seed=episode_seed(task.seed, "eval", i),
-                epsilon=task.epsilon,
-                rng=rng,
-                record=record,
-            )
-            rows.append(
-                {
-                    "run": task.run,
-                    "method": "evaluate",
-                    "seed": task.seed,
-                    "phase": "evaluate",
-                    "eval_index": 0,
-                    "train_step": 0,
-                    "eval_episode": i,
-                    **result,
-                }
-            )
-            progress(
-                Progress(
-                    task.seed, "evaluate", i + 1, task.episodes, i + 1, last_score=result["score"]
-                )
-            )
-    write_log(out, rows, EVALS)
-    progress(
-        Progress(
-            task.seed,
-            "evaluate",
-            task.episodes,
-            task.episodes,
-            task.episodes,
-            last_eval=float(np.mean([r["score"] for r in rows])),
-            done=True,
-        )
-    )
-
-
-def check_eval_task(task: EvalTask) -> None:
-    """Refuse a missing, corrupt or incompatible weights file before anything runs."""
-    cfg = task.config
-    file = load_weights(task.weights)
-    if not file.modules:
-        raise QdError(f"{task.weights}: holds no module weights")
-    modules = build_modules(
-        cfg.modules,
-        tuple(m for m in MODULE_NAMES if m in file.modules),
-        cfg.game.fov,
-        cfg.methods["finetune"].bias,
-    )
-    load_init_weights(task.weights, cfg, modules)

@@ -1,0 +1,104 @@
+"""Run directories as analysis reads them: a run's identity (run.toml) and its tidy logs.
+
+Reads with `logs.read_run` (columns pruned). An episode cut short by the end of the step
+budget is not an episode's score and is left out of training curves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from qdcli.config import MODULE_NAMES
+from qdcli.errors import QdError
+from qdcli.run.logs import EPISODES, EVALS, read_run, run_files
+from qdcli.run.plan import read_run_toml
+
+ROTATION_METHODS = ("rotate", "finetune_rotate")
+
+FINETUNE_METHODS = ("finetune", "finetune_rotate")
+
+_EPISODE_COLUMNS = ["seed", "phase", "map", "step_end", "score", "end_reason"]
+
+_EVAL_COLUMNS = ["seed", "phase", "map", "eval_index", "train_step", "score"]
+
+
+@dataclass(frozen=True)
+class Run:
+    path: Path
+    name: str
+    method: str
+    meta: dict  # run.toml's [run] table
+    config: dict  # run.toml's [config] table (the resolved config)
+
+
+def load_run(path: Path) -> Run:
+    """A run directory's identity: name, method, [run] and [config] tables of run.toml.
+
+    Raises QdError if it is not a directory or has neither a run.toml nor any logs (a
+    run.toml-less folder of logs is accepted; its method is read from the logs).
+    """
+    path = Path(path)
+    if not path.is_dir():
+        raise QdError(f"{path}: no such run directory")
+    if (path / "run.toml").is_file():
+        toml = read_run_toml(path)
+        meta, config = toml.get("run", {}), toml.get("config", {})
+        method = meta.get("method")
+    else:
+        meta, config, method = {}, {}, None
+    if not method:
+        table = EPISODES if run_files(path, EPISODES) else EVALS
+        methods = read_run(path, table, ["method"])["method"].unique()
+        if len(methods) != 1:
+            raise QdError(f"{path}: logs hold methods {sorted(methods)}; expected exactly one")
+        method = str(methods[0])
+    return Run(path, meta.get("name") or path.name, method, meta, config)
+
+
+def read_episodes(run: Run) -> pd.DataFrame:
+    """A run's complete training episodes. An episode cut short by the end of the step
+    budget (end_reason "budget") is left out: its partial score is not an episode's."""
+    df = read_run(run.path, EPISODES, _EPISODE_COLUMNS)
+    if df.empty:
+        raise QdError(f"{run.path}: episode logs hold no rows")
+    if "end_reason" in df:
+        df = df[df["end_reason"] != "budget"].reset_index(drop=True)
+    return df
+
+
+def read_evals(run: Run) -> pd.DataFrame:
+    df = read_run(run.path, EVALS, _EVAL_COLUMNS)
+    if df.empty:
+        raise QdError(f"{run.path}: evaluation logs hold no rows")
+    return df
+
+
+def pretrain_offset(run: Run) -> tuple[int, str | None]:
+    """Learning steps a finetune run's weights had before it started (Figure 15's shift).
+
+    = the --from pretrain run's methods.pretrain.steps x its number of modules (each
+    module is one phase with its own step counter). If that run.toml is not found (the
+    stored path, or a sibling of this run with the same name), falls back to this run's
+    own config methods.pretrain.steps x 5 and returns a note saying so.
+    """
+    src = run.meta.get("from")
+    if src:
+        for cand in (Path(src), run.path.parent / Path(src).name):
+            if (cand / "run.toml").is_file():
+                toml = read_run_toml(cand)
+                steps = toml.get("config", {}).get("methods", {}).get("pretrain", {}).get("steps")
+                if steps is not None:
+                    modules = toml.get("run", {}).get("modules") or MODULE_NAMES
+                    return int(steps) * len(modules), None
+    steps = run.config.get("methods", {}).get("pretrain", {}).get("steps")
+    where = f"pretrain run {src!r} not found" if src else "no --from run recorded"
+    if steps is None:
+        return 0, f"{run.name}: {where} and no methods.pretrain.steps in its config: not shifted"
+    offset = int(steps) * len(MODULE_NAMES)
+    return offset, (
+        f"{run.name}: {where}; shifted by its config's methods.pretrain.steps x "
+        f"{len(MODULE_NAMES)} = {offset} steps"
+    )

@@ -1,0 +1,123 @@
+"""One episode: what it adds up to (the map's score rule) and a frozen-weights episode.
+
+`EpisodeTally` counts the inputs of every map's score rule; `play_episode` plays one
+episode with frozen weights (evaluation), optionally recording a demo and a step trace.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from qdcli.agent.modules import Module, StepEvents, step_events
+from qdcli.agent.qdecomposition import QDecompositionAgent
+from qdcli.config import MapConfig
+from qdcli.run.trace import TraceRow, default_trace_path, write_trace
+from qdcli.world.session import GameSession, resolve_wad
+
+
+@dataclass
+class EpisodeTally:
+    """What an episode has added up so far: the inputs of every map's score rule."""
+
+    health: int = 0  # pickups by kind
+    armor: int = 0
+    ammo: int = 0
+    kills: int = 0
+    shots: int = 0
+    exploration: float = 0.0  # the exploration reward without the living penalty
+
+    def add(self, ev: StepEvents, explorer: Module | None) -> None:
+        self.health += ev.pickups_health
+        self.armor += ev.pickups_armor
+        self.ammo += ev.pickups_ammo
+        self.kills += ev.kills
+        self.shots += ev.shots
+        if explorer is not None:
+            self.exploration += explorer.exploration_progress
+
+    def score(self, map_cfg: MapConfig) -> float:
+        rule = map_cfg.score
+        return (
+            rule.items * (self.health + self.armor + self.ammo)
+            + rule.kills * self.kills
+            + rule.shots * self.shots
+            + rule.exploration * self.exploration
+        )
+
+
+def explorer_module(modules: list[Module]) -> Module | None:
+    return next((m for m in modules if m.name == "exploration"), None)
+
+
+def play_episode(
+    session: GameSession,
+    modules: list[Module],
+    agent: QDecompositionAgent,
+    attack: int,
+    *,
+    seed: int,
+    epsilon: float,
+    rng: np.random.Generator,
+    record: Path | None = None,
+) -> dict:
+    """One frozen-weights episode; returns the evaluation columns of its log row.
+
+    record: a `.lmp` path: the engine records a demo there and a step trace is written
+    beside it (`<stem>.trace.csv`, see `write_trace`) for `qd replay`'s overlay.
+    """
+    t0 = time.perf_counter()
+    obs = session.new_episode(seed, record=record)
+    for m in modules:
+        m.reset(obs)
+    tally = EpisodeTally()
+    explorer = explorer_module(modules)
+    trace: list[TraceRow] = []
+    actions = session.game_cfg.actions
+    steps = 0
+    while not obs.done:
+        features = [m.features(obs) for m in modules]
+        a = agent.act(features, epsilon, rng=rng)
+        obs2 = session.step(a)
+        ev = step_events(obs, obs2, a, attack)
+        for m in modules:  # rewards keep module state (the exploration circle) current
+            m.reward(obs, obs2, ev)
+        tally.add(ev, explorer)
+        if record is not None:
+            top = _top_module(agent, features, a)
+            score = tally.score(session.map)
+            trace.append(TraceRow(steps, session.episode_tic(), a, actions[a], top, score))
+        obs = obs2
+        steps += 1
+    if record is not None:
+        meta = {
+            "map": session.map.name,
+            "wad": resolve_wad(session.map),
+            "lump": session.map.lump,
+            "frameskip": session.frameskip,
+            "seed": seed,
+        }
+        write_trace(default_trace_path(record), meta, trace)
+    return {
+        "map": session.map.name,
+        "score": tally.score(session.map),
+        "kills": tally.kills,
+        "steps": steps,
+        "end_reason": obs.end_reason,
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def _top_module(agent: QDecompositionAgent, features, action: int) -> str:
+    """The module that wanted `action` most: the largest advantage Q_j(s,a) - mean_a' Q_j
+    among modules that see something (have an active feature)."""
+    q = agent.module_q(features)
+    advantage = q[:, action] - q.mean(axis=1)
+    best, name = -np.inf, ""
+    for j, f in enumerate(features):
+        if len(f) and advantage[j] > best:
+            best, name = advantage[j], agent.module_names[j]
+    return name

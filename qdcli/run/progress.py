@@ -1,0 +1,24 @@
+"""What a seed reports while it runs: cheap progress records for the display."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+
+@dataclass
+class Progress:
+    """What a seed reports to the display: called often, must stay cheap."""
+
+    seed: int
+    phase: str
+    step: int  # learning steps done, all phases
+    total: int  # learning steps planned, all phases
+    episodes: int
+    last_score: float | None = None
+    last_eval: float | None = None
+    done: bool = False
+    note: str = ""
+
+
+ProgressFn = Callable[[Progress], None]
