@@ -207,6 +207,58 @@ def test_validation_spawns_six_then_one_every_150_tics(map_game):
     assert [imps_at(t) for t in (5, 148, 156, 298, 306)] == [6, 6, 7, 7, 8]
 
 
+def _live_imps(game) -> int:
+    return names(game.get_state())["DoomImp"]
+
+
+def test_every_batch_arrives_whole_even_onto_corpses_and_the_player(map_game):
+    """30 episode seeds x 3 batches: the player stands on spot 0 and the batch is
+    killed where it stands after a varying delay, so its corpses (solid while dying)
+    block the spots the next batch wants. Exactly 6 come back every time."""
+    spots = load("deathmatch_practice").spawner.spots
+    game = map_game("deathmatch_practice", episode_start_time=1)
+    got = Counter()
+    for seed in range(30):
+        game.set_seed(seed)
+        game.new_episode()
+        game.send_game_command("god")
+        game.send_game_command(f"warp {spots[0][0]} {spots[0][1]}")
+        for batch in range(3):
+            game.advance_action(1)
+            assert _live_imps(game) == 6, (seed, batch)
+            game.advance_action(5 + (seed * 7 + batch * 13) % 60)  # let them move a bit
+            game.send_game_command("kill monsters")
+            game.advance_action(1)
+            for _ in range(80):  # next check within 35 tics, then retries while blocked
+                game.advance_action(1)
+                if _live_imps(game):
+                    break
+            game.advance_action(40)
+            got[_live_imps(game)] += 1
+    assert got == Counter({6: 90})
+
+
+def test_every_timed_spawn_arrives_with_the_player_on_its_spot(map_game):
+    """The player warps onto the spot each timed spawn is due at: it moves to the next
+    free spot instead of being lost (before the fix every one of these was lost)."""
+    spots = load("validation").spawner.spots
+    game = map_game("validation", episode_start_time=1)
+    for seed in range(5):
+        game.set_seed(seed)
+        game.new_episode()
+        game.send_game_command("god")
+        for k in range(8):
+            due = 1 + 150 * (k + 1)  # the tic of the k-th timed spawn
+            x, y, _ = spots[(6 + k) % len(spots)]
+            game.advance_action(due - 3 - game.get_episode_time())
+            game.send_game_command(f"warp {x} {y}")
+            game.advance_action(due + 4 - game.get_episode_time())
+            c = names(game.get_state())
+            assert c["DoomImp"] + c["DeadDoomImp"] == 6 + k + 1, (seed, k)
+            if k == 3:
+                game.send_game_command("kill monsters")
+
+
 _RUN = """
 import hashlib, sys
 import numpy as np

@@ -8,7 +8,8 @@ Every in-map mechanic is a DECORATE actor placed as a map thing:
 - Drains: a ticker that every `every` tics gives the player a CustomInventory whose
   pickup takes `amount` of health, shells or armor, so every item stays collectable.
 - Spawners: batch (N imps, the next N once none is alive) or timed (N at start,
-  then one every `every` tics), cycling through the map's spawn spots.
+  then one every `every` tics); a spawn onto a blocked spot moves to the next free
+  spot, so every spawn arrives.
 - Enders: Exit_Normal once no item (or no monster) of the map's classes is left.
 - Random start: at tic 1, teleports the player to one of the start spots, picked
   with the engine's seeded RNG (so the episode seed decides it).
@@ -24,7 +25,6 @@ check frame here is a separate 0-tic frame after a waiting frame.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from math import gcd
 
 # doomednums of our own actors (free range above the stock games' numbers).
 DOOMEDNUM = {
@@ -66,7 +66,9 @@ class Drain:
 class Spawner:
     """kind: "batch" (`count` imps, the next `count` once none is alive) or "timed"
     (`count` at start, then one every `every` tics). spots: (x, y, angle) in map units
-    and degrees, used in order and cyclically; `origin` is where the spawner stands."""
+    and degrees. A batch fills spots from the first (the ones after the count-th are
+    spares); a timed spawner cycles through them. A monster whose spot is blocked
+    takes the next free one, so every spawn arrives (see `spawner`)."""
 
     kind: str
     monster: str  # actor class, e.g. "DoomImp"
@@ -139,42 +141,72 @@ def drain(d: Drain, radius: int) -> str:
 
 
 def _spawn_frame(s: Spawner, origin: tuple[int, int], spot: tuple[int, int, int]) -> str:
+    # SXF_ISTRACER: a monster that did arrive becomes the spawner's tracer, which is
+    # how the spawner tells a spawn from a silent failure (a blocked spot).
     dx, dy = spot[0] - origin[0], spot[1] - origin[1]
     return (
         f'    TNT1 A 0 A_SpawnItemEx("{s.monster}", {dx}, {dy}, 0, 0, 0, 0, {spot[2]}, '
-        "SXF_ABSOLUTEPOSITION | SXF_ABSOLUTEANGLE)\n"
+        "SXF_ABSOLUTEPOSITION | SXF_ABSOLUTEANGLE | SXF_ISTRACER)\n"
     )
 
 
 def spawner(s: Spawner, radius: int) -> str:
-    """The spawner actor; it stands at the first spot, offsets are relative to it."""
+    """The spawner actor; it stands at the first spot, offsets are relative to it.
+
+    Every monster is placed by one routine: try its spot, then each following spot
+    (cyclically) until one takes it; if every spot is blocked, wait a tic and try
+    again. A_SpawnItemEx onto a blocked spot (a dying monster, the player) fails
+    silently, so each try clears the tracer and checks it was set by the spawn.
+    Rounds: a batch places `count` monsters from spot 0 (spots after the count-th
+    are spares), then waits until none lives; a timed spawner places `count`, then
+    one every `every` tics, the spot moving on by one per monster.
+    """
     origin = s.spots[0][:2]
     n = len(s.spots)
-    lines = ["  Spawn:\n    TNT1 A 1\n"]  # one tic so the player exists before monsters
+    picks = "".join(
+        f'    TNT1 A 0 A_JumpIf((user_spot + user_try) % {n} == {i}, "At{i}")\n'
+        for i in range(n - 1)
+    )
+    ats = "".join(
+        f"  At{i}:\n{_spawn_frame(s, origin, spot)}    Goto Placed\n"
+        for i, spot in enumerate(s.spots)
+    )
     if s.kind == "batch":
-        batches = n // gcd(n, s.count)  # batches before the spot cycle repeats
-        for b in range(batches):
-            lines.append(f"  Batch{b}:\n")
-            for i in range(s.count):
-                lines.append(_spawn_frame(s, origin, s.spots[(b * s.count + i) % n]))
-            # Wait while any monster lives; the check is a separate 0-tic frame.
-            lines.append(
-                f"  Hold{b}:\n    TNT1 A 35\n"
-                f'    TNT1 A 0 A_CheckProximity("Hold{b}", "{s.monster}", {radius}, 1, CPXF_NOZ)\n'
-            )
-        lines.append("    Goto Batch0\n")
+        # Wait while any monster lives (the check is a separate 0-tic frame), then
+        # start the next batch at spot 0.
+        after = (
+            "  Hold:\n    TNT1 A 35\n"
+            f'    TNT1 A 0 A_CheckProximity("Hold", "{s.monster}", {radius}, 1, CPXF_NOZ)\n'
+            '    TNT1 A 0 A_SetUserVar("user_spot", 0)\n'
+            f'    TNT1 A 0 A_SetUserVar("user_left", {s.count})\n'
+            "    Goto Place\n"
+        )
     else:
-        for i in range(s.count):
-            lines.append(_spawn_frame(s, origin, s.spots[i % n]))
-        lines.append("  Cycle:\n")
-        for k in range(n):  # one period of the spot cycle
-            lines.append(f"    TNT1 A {s.every}\n")
-            lines.append(_spawn_frame(s, origin, s.spots[(s.count + k) % n]))
-        lines.append("    Goto Cycle\n")
+        after = f'  Timer:\n    TNT1 A {s.every} A_SetUserVar("user_left", 1)\n    Goto Place\n'
+    body = (
+        "  Spawn:\n    TNT1 A 1\n"  # one tic so the player exists before monsters
+        f'    TNT1 A 0 A_SetUserVar("user_left", {s.count})\n'
+        "  Place:\n"
+        '    TNT1 A 0 A_SetUserVar("user_try", 0)\n'
+        "  Try:\n"
+        "    TNT1 A 0 A_RearrangePointers(AAPTR_DEFAULT, AAPTR_DEFAULT, AAPTR_NULL)\n"
+        f"{picks}    Goto At{n - 1}\n{ats}"
+        "  Placed:\n"
+        '    TNT1 A 0 A_JumpIf(!IsPointerEqual(AAPTR_TRACER, AAPTR_NULL), "Arrived")\n'
+        '    TNT1 A 0 A_SetUserVar("user_try", user_try + 1)\n'
+        f'    TNT1 A 0 A_JumpIf(user_try < {n}, "Try")\n'
+        '    TNT1 A 1 A_SetUserVar("user_try", 0)\n'  # every spot blocked: next tic
+        "    Goto Try\n"
+        "  Arrived:\n"
+        f'    TNT1 A 0 A_SetUserVar("user_spot", (user_spot + 1) % {n})\n'
+        '    TNT1 A 0 A_SetUserVar("user_left", user_left - 1)\n'
+        '    TNT1 A 0 A_JumpIf(user_left > 0, "Place")\n'
+        f"{after}"
+    )
     return (
-        f"actor QdSpawner {DOOMEDNUM['QdSpawner']}\n{{\n  {_MARKER}\n  States\n  {{\n"
-        + "".join(lines)
-        + "  }\n}\n"
+        f"actor QdSpawner {DOOMEDNUM['QdSpawner']}\n{{\n  {_MARKER}\n"
+        "  var int user_spot;\n  var int user_try;\n  var int user_left;\n"
+        "  States\n  {\n" + body + "  }\n}\n"
     )
 
 
