@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 $(BIN)/qd: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev,video,ray]'
+	$(BIN)/pip install --quiet -e '.[dev,video,ray,mo]'
 	touch $@
 
 setup: $(BIN)/qd

@@ -109,6 +109,7 @@ def create_game(
     args: Sequence[str] = (),
     core: int | None = None,
     log_path: str | Path | None = None,
+    rgb: bool = False,
 ) -> vizdoom.DoomGame:
     """Create and init() a headless engine on `wad`'s map `lump`.
 
@@ -118,13 +119,15 @@ def create_game(
     seed: engine RNG seed, set before init(). args: extra engine arguments such as
     "+sv_cheats 1". core: pin this process (and the engine it starts) to one CPU core,
     2-4x faster on a shared machine. log_path: engine log file (`+logfile`).
+    rgb: an RGB24 screen (H, W, 3) for pixel observers; else GRAY8 (nobody reads it).
     Game variables are GAME_VARIABLES, in that order.
     """
     try:
         button_ids = [getattr(vizdoom.Button, b) for b in buttons]
     except AttributeError as err:
         raise QdError(f"unknown engine setting: {err}") from None
-    game = _headless_game(wad, lump, resolution, vizdoom.ScreenFormat.GRAY8, hud=False)
+    screen_format = vizdoom.ScreenFormat.RGB24 if rgb else vizdoom.ScreenFormat.GRAY8
+    game = _headless_game(wad, lump, resolution, screen_format, hud=False)
     game.set_depth_buffer_enabled(depth)
     game.set_labels_buffer_enabled(labels)
     game.set_objects_info_enabled(objects)

@@ -81,6 +81,7 @@ class GameSession:
         labels: bool = True,
         extra_args: tuple[str, ...] = (),
         record_dir: Path | None = None,
+        screen: bool = False,
     ) -> None:
         self.map = map_cfg
         self.game_cfg = game_cfg
@@ -89,6 +90,7 @@ class GameSession:
         self._core = core
         self._labels = labels
         self._extra_args = extra_args
+        self._screen = screen  # RGB24 frames for `screen()` (pixel observers)
         self._half_fov = game_cfg.fov / 2
         self._actions = [
             [i == a for i in range(len(game_cfg.actions))] for a in range(len(game_cfg.actions))
@@ -121,6 +123,7 @@ class GameSession:
                 timeout_tics=self.map.timeout,
                 args=self._extra_args,
                 core=self._core,
+                rgb=self._screen,
             )
         except vzd.ViZDoomErrorException as err:
             raise EngineCrash(f"map {self.map.name!r}: engine failed to start ({err})") from None
@@ -182,6 +185,12 @@ class GameSession:
     def episode_tic(self) -> int:
         """Tics played in the current episode (the engine's episode time)."""
         return int(self.game.get_episode_time())
+
+    def screen(self) -> np.ndarray | None:
+        """The current frame, (H, W, 3) uint8 RGB with `screen=True`, else (H, W) gray;
+        None once the episode has ended."""
+        state = self.game.get_state()
+        return None if state is None else state.screen_buffer
 
     def _observe(self) -> Observation:
         g = self.game

@@ -1,0 +1,47 @@
+"""Gymnasium environments of the seven maps: `import qdcli.envs` registers them.
+
+`qd/<Map>-v0` (doom_env.DoomEnv: scalar reward) and `qd/<Map>-mo-v0` (mo.MODoomEnv: the
+five module rewards as a vector), one of each per map, e.g. `qd/Validation-v0`.
+Gymnasium 1.x has no plugin entry points any more: without importing this package first,
+`gymnasium.make("qdcli.envs:qd/Validation-v0")` imports it through the id.
+Keyword arguments of `gymnasium.make` go to the env: config=, obs_type=, bias=.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from qdcli.config import MAP_NAMES
+
+NAMESPACE = "qd"
+
+
+def env_name(map_name: str) -> str:
+    """ "health_gathering" -> "HealthGathering"."""
+    return "".join(part.capitalize() for part in map_name.split("_"))
+
+
+ENV_IDS: dict[str, str] = {m: f"{NAMESPACE}/{env_name(m)}-v0" for m in MAP_NAMES}
+MO_ENV_IDS: dict[str, str] = {m: f"{NAMESPACE}/{env_name(m)}-mo-v0" for m in MAP_NAMES}
+
+
+def register_envs() -> None:
+    """Register every id (again after `gym.registry` was cleared; idempotent)."""
+    for map_name in MAP_NAMES:
+        if ENV_IDS[map_name] not in gym.registry:
+            gym.register(
+                ENV_IDS[map_name],
+                entry_point="qdcli.envs.doom_env:DoomEnv",
+                kwargs={"map_name": map_name},
+            )
+        if MO_ENV_IDS[map_name] not in gym.registry:
+            # Gymnasium's passive checker expects a scalar reward: off for the vector one.
+            gym.register(
+                MO_ENV_IDS[map_name],
+                entry_point="qdcli.envs.mo:MODoomEnv",
+                kwargs={"map_name": map_name},
+                disable_env_checker=True,
+            )
+
+
+register_envs()
