@@ -206,6 +206,10 @@ class Module:
         self._bump_penalty = float(reward.bump_penalty)
         self._centre: tuple[float, float] | None = None
         self.exploration_progress = 0.0
+        # A module without circle or bump terms earns exactly this on a step where
+        # nothing happened (the same float operations as reward()'s general path).
+        idle = not self._circle_radius > 0 and not self._bump_penalty
+        self._idle_reward = (0.0 + 0.0) - self._living if idle else None
 
     def _ignore_tables(
         self, cfg: ModuleConfig, where: str
@@ -275,22 +279,30 @@ class Module:
 
         The result may be a shared read-only array: do not write into it.
         """
-        if self._is_object:
-            objects = obs.objects
-            if objects.kind.shape[0] == 0:
-                return self._nothing
-            # A few objects: plain Python beats numpy calls (see ObjectGridBinner).
-            seen = self._seen_tables[self._active_rules(obs) if self._rules else 0]
-            keep = [i for i, k in enumerate(objects.kind.tolist()) if seen[k]]
-            if not keep:
-                return self._nothing
-            distance = objects.distance.tolist()
-            bearing = objects.bearing.tolist()
-            if len(keep) < len(distance):
-                distance = [distance[i] for i in keep]
-                bearing = [bearing[i] for i in keep]
-            return self._objects.active_lists(distance, bearing)
-        rays = obs.rays
+        if not self._is_object:
+            return self._ray_features(obs.rays)
+        objects = obs.objects
+        if objects.kind.shape[0] == 0:
+            return self._nothing
+        return self._object_features(
+            objects.kind.tolist(), objects.distance.tolist(), objects.bearing.tolist(), obs
+        )
+
+    def _object_features(
+        self, kinds: list[int], distance: list[float], bearing: list[float], obs: Observation
+    ) -> np.ndarray:
+        """features() of an object module, the visible objects given as Python lists."""
+        # A few objects: plain Python beats numpy calls (see ObjectGridBinner).
+        seen = self._seen_tables[self._active_rules(obs) if self._rules else 0]
+        keep = [i for i, k in enumerate(kinds) if seen[k]]
+        if not keep:
+            return self._nothing
+        if len(keep) < len(distance):
+            distance = [distance[i] for i in keep]
+            bearing = [bearing[i] for i in keep]
+        return self._objects.active_lists(distance, bearing)
+
+    def _ray_features(self, rays: np.ndarray) -> np.ndarray:
         if rays.shape[0] == 0:  # terminal observations may carry no rays
             return self._nothing
         if rays.shape[0] != self._rays.rays:
@@ -311,6 +323,9 @@ class Module:
         `exploration_progress` = the reward without the living penalty, and without the
         pickup, kill and shot terms (the navigation map's per-step score).
         """
+        if self._idle_reward is not None and events is _NO_EVENTS:
+            self.exploration_progress = 0.0
+            return self._idle_reward
         total = 0.0
         if events is not _NO_EVENTS:  # most steps nothing happened: every term is 0
             if self._pickup_counters:
@@ -354,6 +369,19 @@ class Module:
     def circle_centre(self) -> tuple[float, float] | None:
         """The displacement-circle centre (map units), None before the first step."""
         return self._centre
+
+
+def features_of(modules: list[Module], obs: Observation) -> list[np.ndarray]:
+    """`[m.features(obs) for m in modules]`, the visible objects converted to Python
+    lists once for all object modules (the training loop's per-step call)."""
+    objects = obs.objects
+    if objects.kind.shape[0] == 0:
+        return [m._nothing if m._is_object else m._ray_features(obs.rays) for m in modules]
+    lists = objects.kind.tolist(), objects.distance.tolist(), objects.bearing.tolist()
+    return [
+        m._object_features(*lists, obs) if m._is_object else m._ray_features(obs.rays)
+        for m in modules
+    ]
 
 
 def build_modules(

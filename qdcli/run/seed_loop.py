@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from qdcli.agent import schedules
-from qdcli.agent.modules import NO_EVENTS, Module, build_modules, step_events
+from qdcli.agent.modules import NO_EVENTS, Module, build_modules, features_of, step_events
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.agent.weights import ModuleWeights, load_init_weights, module_fingerprint
 from qdcli.agent.weights import save_weights as write_weights_file
@@ -236,7 +236,7 @@ class _Seed:
         step_start = st.phase_step
         alpha0 = schedules.value(phase.alpha, st.phase_step)
         eps0 = schedules.value(phase.epsilon, st.phase_step)
-        a = agent.begin_episode([m.features(obs) for m in modules], eps0)
+        a = agent.begin_episode(features_of(modules, obs), eps0)
         # The per-step loop: plain Python lists and local names (~30 µs of Python per
         # step beside the engine's ~350). Module rewards add up per module in step order,
         # as a numpy accumulator would.
@@ -266,9 +266,7 @@ class _Seed:
                 end_reason = obs2.end_reason or "timeout"
             else:
                 eps = value(epsilon_schedule, phase_step)
-                a = agent.step(
-                    rewards, [m.features(obs2) for m in modules], alpha=alpha, epsilon=eps
-                )
+                a = agent.step(rewards, features_of(modules, obs2), alpha=alpha, epsilon=eps)
             if every > 0 and phase_step % every == 0 and phase_step < phase_steps:
                 self._evaluate(phase, agent, st)
                 evaluated = True

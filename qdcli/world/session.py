@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from operator import itemgetter
 from pathlib import Path
 
 import numpy as np
@@ -98,8 +99,7 @@ class GameSession:
         self._game: vzd.DoomGame | None = None
         self._start()
         self._step = 0
-        self._ray_cols: np.ndarray | None = None
-        self._ray_row = 0
+        self._ray_flat: np.ndarray | None = None
 
     # -- lifecycle -------------------------------------------------------------------
 
@@ -131,7 +131,8 @@ class GameSession:
         missing = [v for v in _VARS if v not in names]
         if missing:
             raise QdError(f"engine session lacks game variables {missing}")
-        self._var_idx = [names.index(v) for v in _VARS]
+        self._pick_vars = itemgetter(*(names.index(v) for v in _VARS))
+        self._ends_on_no_ammo = "no_ammo" in self.map.ends_on
 
     def restart(self) -> None:
         """After an engine crash: a fresh engine on the same map."""
@@ -193,27 +194,29 @@ class GameSession:
         return None if state is None else state.screen_buffer
 
     def _observe(self) -> Observation:
-        g = self.game
+        # Per step: one get_state, one list of game variables (this
+        # runs ~3000 times a second; see `qd bench`'s stage timings).
+        g = self._game
         if g.is_episode_finished():
             return self._terminal(self._end_reason())
         state = g.get_state()
-        v = state.game_variables.tolist()
-        health, armor, shells, kills, x, y, angle = (v[i] for i in self._var_idx)
-        obs = Observation(
+        health, armor, shells, kills, x, y, angle = self._pick_vars(state.game_variables.tolist())
+        shells = int(shells)
+        done = self._ends_on_no_ammo and shells <= 0
+        return Observation(
             step=self._step,
             health=health,
             armor=armor,
-            shells=int(shells),
+            shells=shells,
             kills=int(kills),
             x=x,
             y=y,
             angle=angle,
             objects=self._visible(state.labels, x, y, angle) if self._labels else _NO_OBJECTS,
             rays=self._sample_rays(state.depth_buffer) if self._rays else _NO_RAYS,
+            done=done,
+            end_reason="no_ammo" if done else None,
         )
-        if "no_ammo" in self.map.ends_on and obs.shells <= 0:
-            return _replace_done(obs, "no_ammo")
-        return obs
 
     def _terminal(self, reason: str) -> Observation:
         g = self.game
@@ -262,30 +265,23 @@ class GameSession:
             ids.append(label.object_id)
         if kinds is None:
             return _NO_OBJECTS
-        return VisibleObjects(
-            kind=np.array(kinds, np.int8),
-            distance=np.array(dists, np.float32),
-            bearing=np.array(bearings, np.float32),
-            id=np.array(ids, np.int32),
-        )
+        # Distances and bearings converted in one call: rows of one (2, n) float32 array.
+        distance, bearing = np.array((dists, bearings), np.float32)
+        return VisibleObjects(np.array(kinds, np.int8), distance, bearing, np.array(ids, np.int32))
 
     def _sample_rays(self, depth: np.ndarray) -> np.ndarray:
-        if self._ray_cols is None:
+        if self._ray_flat is None:
             h, w = depth.shape
             spec = self._rays
-            self._ray_row = min(h - 1, int(spec.row * h))
-            # Ray i looks through the centre of the i-th of `rays` equal screen slices.
-            self._ray_cols = ((np.arange(spec.rays) + 0.5) * w / spec.rays).astype(np.intp)
+            row = min(h - 1, int(spec.row * h))
+            # Ray i looks through the centre of the i-th of `rays` equal screen slices;
+            # as flat indices into the (h, w) buffer, so a step is one take.
+            cols = ((np.arange(spec.rays) + 0.5) * w / spec.rays).astype(np.intp)
+            self._ray_flat = row * w + cols
         if depth.dtype == np.uint8:  # a table lookup: the same float32 values, fewer calls
-            return _DEPTH_LUT.take(depth[self._ray_row].take(self._ray_cols))
-        return depth[self._ray_row, self._ray_cols].astype(np.float32) * DEPTH_UNITS_PER_VALUE
+            return _DEPTH_LUT.take(depth.take(self._ray_flat))
+        return depth.take(self._ray_flat).astype(np.float32) * DEPTH_UNITS_PER_VALUE
 
 
 _NO_OBJECTS = VisibleObjects.empty()
 _NO_RAYS = np.zeros(0, np.float32)
-
-
-def _replace_done(obs: Observation, reason: str) -> Observation:
-    from dataclasses import replace
-
-    return replace(obs, done=True, end_reason=reason)
