@@ -1,5 +1,10 @@
 """Experiment configuration: frozen dataclasses loaded from experiments/*.toml.
 
+A config is named by a path or by the name of a shipped config (`thesis`, `quick`: the
+package's `experiments/` folder, qdcli.data). A map's `wad` is a path relative to the
+config file that names it, like `base`: the shipped configs say `../maps/<name>.wad`, so
+they find the shipped maps, and the copies `qd init DIR` writes find DIR/maps/.
+
 INTERFACE (shared by features, modules, agent, schedules, runner): the class and field
 names below are fixed. Below them: `load_config` (TOML -> validated `Config`),
 `override` (dotted-key changes, re-validated), `config_to_dict`/`dump_config` (the
@@ -23,6 +28,7 @@ from typing import Any, NoReturn
 
 import tomli_w
 
+from qdcli.data import config_names, shipped_config
 from qdcli.errors import QdError
 from qdcli.observation import END_REASONS, KIND_BY_CONFIG_NAME
 
@@ -53,7 +59,7 @@ BINARY_BUTTONS = (
 IGNORE_VARIABLES = ("health", "armor", "shells")
 IGNORE_OPS = (">=", "<=")
 GRID_TYPES = ("object", "distance")
-DEFAULT_CONFIG = "experiments/thesis.toml"
+DEFAULT_CONFIG = "thesis"  # a shipped config name
 
 
 @dataclass(frozen=True)
@@ -126,7 +132,9 @@ class ScoreRule:
 @dataclass(frozen=True)
 class MapConfig:
     name: str
-    wad: str  # path relative to the repository root, e.g. "maps/validation.wad"
+    # Loaded from a file: absolute (a relative path is relative to the config file that
+    # names it). Built from a dict: a relative path is relative to qdcli.data.data_root().
+    wad: str
     lump: str  # map lump inside the wad, e.g. "MAP01"
     timeout: int  # tics; the engine ends the episode after this many
     ends_on: tuple[str, ...]  # subset of observation.END_REASONS
@@ -652,7 +660,9 @@ def _read_toml(path: Path, shown: str) -> dict[str, Any]:
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
-        raise QdError(f"{shown}: no such config file") from None
+        raise QdError(
+            f"{shown}: no such config file (shipped, by name: {', '.join(config_names())})"
+        ) from None
     except IsADirectoryError:
         raise QdError(f"{shown}: is a directory, not a config file") from None
     except OSError as err:
@@ -676,16 +686,49 @@ def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return merged
 
 
+def is_config_name(text: str | Path) -> bool:
+    """Whether `--config` text names a shipped config (`thesis`) rather than a file: no
+    folder in it and no .toml suffix."""
+    s = str(text)
+    return bool(s) and "/" not in s and "\\" not in s and not s.endswith(".toml")
+
+
+def config_file(text: str | Path) -> Path:
+    """The file `--config` means: a path as given, or a shipped config's file."""
+    return shipped_config(str(text)) if is_config_name(text) else Path(text)
+
+
+def _anchor_wads(data: dict[str, Any], folder: Path) -> None:
+    """Relative `maps.<name>.wad` paths of one file made absolute against its folder,
+    before merging, so each path stays relative to the file that wrote it."""
+    maps = data.get("maps")
+    if not isinstance(maps, dict):
+        return  # validation names the problem
+    for table in maps.values():
+        wad = table.get("wad") if isinstance(table, dict) else None
+        if isinstance(wad, str) and wad and not Path(wad).is_absolute():
+            table["wad"] = str((folder / wad).resolve())
+
+
 def _resolve_file(path: Path, shown: str, chain: tuple[Path, ...] = ()) -> dict[str, Any]:
     """The file's table with its `base` chain merged underneath it."""
     data = _read_toml(path, shown)
+    _anchor_wads(data, path.parent)
     if "base" not in data:
         return data
     base = data.pop("base")
     if not isinstance(base, str) or not base:
         raise QdError(f"{shown}: base: must be a config file name, got {_show(base)}")
-    base_path = path.parent / base  # relative to this file, so the pair moves together
-    base_shown = str(Path(shown).parent / base)
+    if is_config_name(base):  # a shipped config, e.g. base = "thesis"
+        if base not in config_names():
+            raise QdError(
+                f"{shown}: base: no shipped config {base!r} "
+                f"(shipped: {', '.join(config_names())}; or a path to a .toml file)"
+            )
+        base_path, base_shown = shipped_config(base), base
+    else:
+        base_path = path.parent / base  # relative to this file, so the pair moves together
+        base_shown = str(Path(shown).parent / base)
     here = path.resolve()
     if base_path.resolve() in (*chain, here):
         raise QdError(f"{shown}: base: {base!r} leads back to itself")
@@ -697,13 +740,15 @@ def _resolve_file(path: Path, shown: str, chain: tuple[Path, ...] = ()) -> dict[
 def load_config(path: str | Path = DEFAULT_CONFIG) -> Config:
     """Read, merge (`base = "other.toml"`, relative to the file) and validate a config.
 
-    A relative path is relative to the current directory. Every problem (missing file,
+    path: a file (relative to the current directory) or a shipped config's name
+    (`thesis`, `quick`; see `is_config_name`). Every problem (missing file,
     TOML syntax, unknown key, wrong type, value out of range, unknown name) raises one
     QdError line `<file>: <dotted.key>: <problem>`. Errors in a merged base file are
     reported against `path`, the file the user asked for.
     """
     shown = str(path)
-    return config_from_dict(_resolve_file(Path(path), shown), origin=shown)
+    file = config_file(path)
+    return config_from_dict(_resolve_file(file, shown), origin=shown, source=str(file))
 
 
 # --------------------------------------------------------------------------- writing

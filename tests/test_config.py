@@ -153,7 +153,8 @@ def test_thesis_grids_follow_the_engine(thesis):
 def test_thesis_maps(thesis):
     assert tuple(thesis.maps) == MAP_NAMES
     for name, m in thesis.maps.items():
-        assert m.wad == f"maps/{name}.wad" and m.lump == "MAP01"
+        # thesis.toml says ../maps/<name>.wad: relative to the file, made absolute on load
+        assert m.wad == str(REPO / "maps" / f"{name}.wad") and m.lump == "MAP01"
         assert "timeout" in m.ends_on and m.purpose
     for name in ("health_gathering", "ammo_gathering", "armor_gathering"):
         assert thesis.maps[name].score.items == 10
@@ -359,7 +360,9 @@ def test_bad_file_is_one_line(tmp_path, text, problem):
 
 
 def test_missing_file(tmp_path):
-    with pytest.raises(QdError, match=r"nope\.toml: no such config file$"):
+    with pytest.raises(
+        QdError, match=r"nope\.toml: no such config file \(shipped, by name: quick, thesis\)$"
+    ):
         load_config(tmp_path / "nope.toml")
 
 

@@ -1,16 +1,20 @@
 """The `qd` command line: parses, prints, and maps QdError to one line + exit code.
 
-Sub-command groups live in cli_<group>.py files; each only parses and prints, the
+Sub-command groups live in cli/<group>.py files; each only parses and prints, the
 work is done by library modules that tests call directly.
 """
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import typer
 from typer.core import TyperGroup
 
+from qdcli import __version__
 from qdcli.cli.config import config_app
 from qdcli.cli.experiment import register as register_experiment
+from qdcli.cli.init import register as register_init
 from qdcli.cli.maps import maps_app
 from qdcli.cli.plot import register as register_plot
 from qdcli.cli.train import register as register_training
@@ -34,8 +38,29 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
-    help="qd: modular reinforcement learning (Q-decomposition) in Doom.",
+    context_settings={"help_option_names": ["-h", "--help"]},  # inherited by every command
 )
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(f"qd {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", help="Print the version and exit.", is_eager=True, callback=_print_version
+        ),
+    ] = False,
+) -> None:
+    """qd: modular reinforcement learning (Q-decomposition) in Doom."""
+
+
+register_init(app)
 app.add_typer(maps_app, name="maps")
 app.add_typer(config_app, name="config")
 register_training(app)

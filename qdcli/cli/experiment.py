@@ -17,7 +17,7 @@ from rich.table import Table
 
 from qdcli.cli.display import RunDisplay
 from qdcli.cli.train import AddressOpt, BackendOpt, ResultsOpt, ResumeOpt, WorkersOpt
-from qdcli.config import Config
+from qdcli.config import DEFAULT_CONFIG, Config
 from qdcli.errors import QdError
 from qdcli.run.backends import available_cores, check_backend, run_tasks
 from qdcli.run.grid import (
@@ -239,9 +239,9 @@ def status(
 
 
 def bench(
-    config: Annotated[Path, typer.Option("--config", help="Experiment config.")] = Path(
-        "experiments/thesis.toml"
-    ),
+    config: Annotated[
+        str, typer.Option("--config", help="Experiment config: a path or a shipped name.")
+    ] = DEFAULT_CONFIG,
     map_name: Annotated[str, typer.Option("--map", help="Map to measure on.")] = (
         "deathmatch_practice"
     ),

@@ -9,20 +9,34 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from qdcli.config import MAP_NAMES
+from qdcli.config import DEFAULT_CONFIG, MAP_NAMES
 from qdcli.errors import QdError
 from qdcli.world import build as maps
 from qdcli.world.engine import check_map
 
 maps_app = typer.Typer(no_args_is_help=True, help="Build, list, draw and check the maps.")
 
+SrcOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--src",
+        help="Folder of map sources <name>.toml and their WADs, e.g. DIR/maps from "
+        "`qd init DIR` (default: the maps shipped with qd).",
+        show_default=False,
+    ),
+]
+
 
 @maps_app.command("build")
 def build(
-    out: Annotated[Path, typer.Option(help="Folder for the built WADs.")] = maps.MAP_SOURCES_DIR,
+    src: SrcOpt = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(help="Folder for the built WADs (default: beside their sources)."),
+    ] = None,
 ) -> None:
-    """Build every map from maps/<name>.toml into OUT/<name>.wad and check it loads."""
-    for path in maps.build_all(out):
+    """Build every map from SRC/<name>.toml into OUT/<name>.wad and check it loads."""
+    for path in maps.build_all(out, src_dir=src):
         check_map(path, maps.LUMP)
         typer.echo(f"built {path}")
 
@@ -30,8 +44,12 @@ def build(
 @maps_app.command("list")
 def list_maps(
     config: Annotated[
-        Path, typer.Option(help="Experiment config with the maps' episode rules.")
-    ] = Path("experiments/thesis.toml"),
+        str,
+        typer.Option(
+            help="Experiment config (a path or a shipped name) with the maps' episode rules."
+        ),
+    ] = DEFAULT_CONFIG,
+    src: SrcOpt = None,
 ) -> None:
     """Each map: purpose, size, items and enemies, spawn rule, start, and how episodes end."""
     from qdcli.config import load_config
@@ -39,7 +57,7 @@ def list_maps(
     rules = load_config(config).maps
     console = Console()
     for name in MAP_NAMES:
-        s = maps.map_summary(name)
+        s = maps.map_summary(name, src)
         table = Table(
             title=f"[bold]{name}[/bold]",
             title_justify="left",
@@ -83,22 +101,24 @@ def show(
     out: Annotated[
         Path | None, typer.Option(help="PNG file (default results/maps/NAME.png).")
     ] = None,
+    src: SrcOpt = None,
 ) -> None:
     """Draw a top view of map NAME (walls, items, spawn spots, starts) as a PNG."""
     from qdcli.world import mapview  # matplotlib only when drawing
 
-    src = maps.load(name)
-    path = mapview.save_png(src, out or Path("results") / "maps" / f"{name}.png")
+    source = maps.load(name, src)
+    path = mapview.save_png(source, out or Path("results") / "maps" / f"{name}.png")
     typer.echo(f"wrote {path}")
 
 
 @maps_app.command("check")
 def check(
     target: Annotated[str, typer.Argument(help="A map name or a path to a .wad file.")],
+    src: SrcOpt = None,
 ) -> None:
     """Load a map in a child process and report whether the engine accepts it."""
     if target in MAP_NAMES:
-        path = maps.MAP_SOURCES_DIR / f"{target}.wad"
+        path = Path(src or maps.MAP_SOURCES_DIR) / f"{target}.wad"
     elif target.endswith(".wad") or Path(target).is_file():
         path = Path(target)
     else:

@@ -11,6 +11,7 @@ from typing import Annotated
 import typer
 
 from qdcli.cli.display import RunDisplay
+from qdcli.config import DEFAULT_CONFIG as CONFIG_NAME
 from qdcli.config import MAP_NAMES, MODULE_NAMES, Config, load_config, override
 from qdcli.errors import QdError
 from qdcli.run.backends import check_backend, run_tasks
@@ -74,7 +75,7 @@ ResumeOpt = Annotated[
     ),
 ]
 
-DEFAULT_CONFIG = Path("experiments/thesis.toml")
+DEFAULT_CONFIG = Path(CONFIG_NAME)
 
 
 @dataclass(frozen=True)

@@ -37,17 +37,18 @@ from qdcli.agent.modules import build_modules, step_events
 from qdcli.config import DEFAULT_CONFIG, MODULE_NAMES, Config, DistanceGrid, load_config
 from qdcli.errors import QdError
 from qdcli.observation import Observation
-from qdcli.world.session import REPO_ROOT, GameSession, RaySpec, episode_seed
+from qdcli.world.session import GameSession, RaySpec, episode_seed
 
 OBS_TYPES = ("features", "rgb")
 TICS_PER_SECOND = 35
 
 
 def resolve_config(config: str | Path | Config | None) -> Config:
-    """A Config as given, else loaded from a path, else the shipped thesis config."""
+    """A Config as given, else loaded from a path or a shipped name, else the shipped
+    thesis config."""
     if isinstance(config, Config):
         return config
-    return load_config(REPO_ROOT / DEFAULT_CONFIG if config is None else config)
+    return load_config(DEFAULT_CONFIG if config is None else config)
 
 
 def ray_spec(cfg: Config) -> RaySpec | None:

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from qdcli.atomic import write_bytes
 from qdcli.config import MAP_NAMES
+from qdcli.data import maps_dir
 from qdcli.errors import QdError
 from qdcli.world import decorate
 from qdcli.world.decorate import DOOMEDNUM, START_TID
@@ -20,8 +21,9 @@ from qdcli.world.mapsource import ITEM_ACTORS, MONSTER_ACTORS, MapSource, load_s
 from qdcli.world.udmf import Thing, level_from_rooms, textmap
 from qdcli.world.wad import pack_wad
 
-MAP_SOURCES_DIR = Path(__file__).resolve().parents[2] / "maps"
-"""maps/ in the repository: <name>.toml sources and the built <name>.wad files."""
+MAP_SOURCES_DIR = maps_dir()
+"""The shipped maps (qdcli.data): <name>.toml sources and the built <name>.wad files.
+`qd init DIR` copies them to DIR/maps/, which the functions below take as `src_dir`."""
 
 LUMP = "MAP01"
 
@@ -35,16 +37,17 @@ def _doomednum(actor: str) -> int:
     return _STOCK.get(actor) or DOOMEDNUM[actor]
 
 
-def source_path(name: str) -> Path:
-    """maps/<name>.toml for a known map name; QdError listing the names otherwise."""
+def source_path(name: str, src_dir: str | Path | None = None) -> Path:
+    """<src_dir>/<name>.toml (default: the shipped maps) for a known map name; QdError
+    listing the names otherwise."""
     if name not in MAP_NAMES:
         raise QdError(f"unknown map '{name}' (known: {', '.join(MAP_NAMES)})")
-    return MAP_SOURCES_DIR / f"{name}.toml"
+    return Path(src_dir or MAP_SOURCES_DIR) / f"{name}.toml"
 
 
-def load(name: str) -> MapSource:
-    """The validated source of a known map."""
-    return load_source(source_path(name))
+def load(name: str, src_dir: str | Path | None = None) -> MapSource:
+    """The validated source of a known map (from `src_dir`, default the shipped maps)."""
+    return load_source(source_path(name, src_dir))
 
 
 def reach(src: MapSource) -> int:
@@ -120,24 +123,27 @@ def build_source(src: MapSource) -> bytes:
     )
 
 
-def build_map(name: str) -> bytes:
-    """The PWAD bytes of map `name` built from maps/<name>.toml."""
-    return build_source(load(name))
+def build_map(name: str, src_dir: str | Path | None = None) -> bytes:
+    """The PWAD bytes of map `name` built from <src_dir>/<name>.toml."""
+    return build_source(load(name, src_dir))
 
 
-def build_all(out_dir: str | Path = MAP_SOURCES_DIR, names=MAP_NAMES) -> list[Path]:
-    """Build every map into out_dir/<name>.wad; returns the paths written."""
+def build_all(
+    out_dir: str | Path | None = None, names=MAP_NAMES, src_dir: str | Path | None = None
+) -> list[Path]:
+    """Build every map of `src_dir` (default: the shipped maps) into out_dir/<name>.wad
+    (default: beside its source); returns the paths written."""
     out = []
     for name in names:
-        path = Path(out_dir) / f"{name}.wad"
-        write_bytes(path, build_map(name))
+        path = Path(out_dir or src_dir or MAP_SOURCES_DIR) / f"{name}.wad"
+        write_bytes(path, build_map(name, src_dir))
         out.append(path)
     return out
 
 
-def map_summary(name: str) -> dict:
+def map_summary(name: str, src_dir: str | Path | None = None) -> dict:
     """What `qd maps list` shows: purpose, size, items, enemies, starts, rules."""
-    src = load(name)
+    src = load(name, src_dir)
     x0, y0, x1, y1 = src.bounds()
     items = Counter(t.kind for t in src.things if t.kind in ITEM_ACTORS)
     placed = Counter(t.kind for t in src.things if t.kind in MONSTER_ACTORS)

@@ -16,6 +16,7 @@ import numpy as np
 import vizdoom as vzd
 
 from qdcli.config import DistanceGrid, GameConfig, MapConfig
+from qdcli.data import data_root
 from qdcli.errors import EngineCrash, QdError
 from qdcli.observation import KIND_BY_ACTOR, Observation, VisibleObjects
 from qdcli.world import engine
@@ -29,8 +30,6 @@ DEPTH_UNITS_PER_VALUE = 7.2
 _DEPTH_LUT = np.arange(256).astype(np.float32) * DEPTH_UNITS_PER_VALUE
 # Engine actor name -> Kind code as a plain int (cheaper to collect than the enum).
 _KIND_CODE = {name: int(kind) for name, kind in KIND_BY_ACTOR.items()}
-
-REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 def episode_seed(run_seed: int, stream: str, index: int) -> int:
@@ -60,8 +59,10 @@ class RaySpec:
 
 
 def resolve_wad(map_cfg: MapConfig) -> Path:
+    """The map's WAD file. A config file anchors relative paths at load time; a relative
+    one left (a config built from a dict) is relative to the shipped data's root."""
     wad = Path(map_cfg.wad)
-    return wad if wad.is_absolute() else REPO_ROOT / wad
+    return wad if wad.is_absolute() else data_root() / wad
 
 
 class GameSession:

@@ -1,0 +1,81 @@
+"""What ships inside the package: the experiment configs and the maps.
+
+In the source tree these are the top-level folders `experiments/` (configs) and `maps/`
+(map sources and built WADs), as SPEC fixes the layout. pyproject.toml maps them onto
+the packages `qdcli.data.experiments` and `qdcli.data.maps`, so a wheel carries them
+inside `qdcli/data/` and an editable install reads them in place. Code finds them only
+through these functions (importlib.resources), never relative to a source file.
+"""
+
+from __future__ import annotations
+
+from importlib.resources import files
+from pathlib import Path
+
+from qdcli.errors import QdError
+
+
+def _folder(package: str) -> Path:
+    found = files(package)
+    if not isinstance(found, Path):  # e.g. a zipped install: no real files to hand out
+        raise QdError(f"{package}: package data is not a folder on disk ({found})")
+    return found
+
+
+def experiments_dir() -> Path:
+    """The shipped experiment configs (`<name>.toml`)."""
+    return _folder("qdcli.data.experiments")
+
+
+def maps_dir() -> Path:
+    """The shipped map sources (`<name>.toml`) and their built WADs (`<name>.wad`)."""
+    return _folder("qdcli.data.maps")
+
+
+def data_root() -> Path:
+    """The folder holding `experiments/` and `maps/`: the repository root in a source
+    checkout, `qdcli/data/` in an installed wheel."""
+    return maps_dir().parent
+
+
+def config_names() -> tuple[str, ...]:
+    """Names of the shipped configs (`thesis`, `quick`, ...), sorted."""
+    return tuple(sorted(p.stem for p in experiments_dir().glob("*.toml")))
+
+
+def shipped_config(name: str) -> Path:
+    """The file of shipped config `name`; one QdError line listing the names otherwise."""
+    path = experiments_dir() / f"{name}.toml"
+    if not path.is_file():
+        raise QdError(
+            f"{name!r}: no such config file or shipped config "
+            f"(shipped: {', '.join(config_names())}; or give a path to a .toml file)"
+        )
+    return path
+
+
+def _shipped_files() -> list[tuple[Path, str]]:
+    """(file, its path under a copy's folder) of every config, map source and WAD."""
+    out = [(p, f"experiments/{p.name}") for p in sorted(experiments_dir().glob("*.toml"))]
+    for pattern in ("*.toml", "*.wad"):
+        out += [(p, f"maps/{p.name}") for p in sorted(maps_dir().glob(pattern))]
+    return out
+
+
+def write_copies(dest: Path) -> list[Path]:
+    """Copy the shipped configs and maps to dest/experiments/ and dest/maps/ (the same
+    layout, so the copied configs' `../maps/` paths find the copied maps). Refuses,
+    before writing anything, when any of those files exists. Returns the files written."""
+    dest = Path(dest)
+    plan = [(src, dest / rel) for src, rel in _shipped_files()]
+    taken = [to for _, to in plan if to.exists()]
+    if taken:
+        more = f" (and {len(taken) - 1} more)" if len(taken) > 1 else ""
+        raise QdError(f"{taken[0]} already exists{more}; qd init never overwrites a file")
+    try:
+        for src, to in plan:
+            to.parent.mkdir(parents=True, exist_ok=True)
+            to.write_bytes(src.read_bytes())
+    except OSError as err:
+        raise QdError(f"{dest}: cannot write ({err.strerror})") from None
+    return [to for _, to in plan]

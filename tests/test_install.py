@@ -1,0 +1,94 @@
+"""The package as a user gets it: a wheel, installed away from the source tree, runs
+from an empty folder with its configs and maps as package data."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import tomllib
+import zipfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_every_code_package_is_listed_for_the_wheel():
+    listed = set(
+        tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    )
+    on_disk = {
+        ".".join(p.parent.relative_to(REPO).parts) for p in (REPO / "qdcli").rglob("__init__.py")
+    }
+    assert on_disk <= listed, f"add to [tool.setuptools] packages: {sorted(on_disk - listed)}"
+    assert {"qdcli.data.experiments", "qdcli.data.maps"} <= listed
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory) -> Path:
+    """The wheel built from a clean copy of the tree, installed with --target (no deps:
+    the test's interpreter has them)."""
+    tmp = tmp_path_factory.mktemp("install")
+    src = tmp / "src"
+    src.mkdir()
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(REPO / name, src / name)
+    for name in ("qdcli", "experiments", "maps"):
+        shutil.copytree(REPO / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
+    pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
+    subprocess.run(
+        [*pip, "wheel", "--no-deps", "--no-build-isolation", "-w", tmp / "dist", src],
+        check=True,
+        cwd=tmp,
+    )
+    (wheel,) = (tmp / "dist").glob("qdcli-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    assert "qdcli/data/experiments/thesis.toml" in names
+    assert "qdcli/data/maps/validation.wad" in names and "qdcli/data/maps/validation.toml" in names
+    target = tmp / "site"
+    subprocess.run([*pip, "install", "--no-deps", "--target", target, wheel], check=True)
+    return target
+
+
+def _qd(target: Path, cwd: Path, *args: str) -> subprocess.CompletedProcess:
+    """`python -S -m qdcli ARGS` in `cwd`: -S skips site-packages' .pth files, so the
+    editable install of the source tree is invisible; PYTHONPATH gives the wheel's copy
+    first, then this interpreter's third-party packages."""
+    env = dict(os.environ, PYTHONPATH=f"{target}{os.pathsep}{sysconfig.get_paths()['purelib']}")
+    env.pop("PYTHONSAFEPATH", None)
+    return subprocess.run(
+        [sys.executable, "-S", "-m", "qdcli", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_the_wheel_runs_from_an_empty_folder(installed, tmp_path):
+    where = _qd(installed, tmp_path, "--version")
+    assert where.returncode == 0, where.stderr
+    assert where.stdout.strip() == "qd 0.1.0"
+
+    shown = _qd(installed, tmp_path, "config", "show", "--config", "quick", "--toml")
+    assert shown.returncode == 0, shown.stderr
+    # The shipped config plays the shipped WADs, inside the installed package.
+    assert f'wad = "{installed / "qdcli" / "data" / "maps" / "validation.wad"}"' in shown.stdout
+    assert str(REPO) not in shown.stdout
+
+    listed = _qd(installed, tmp_path, "maps", "list")
+    assert listed.returncode == 0, listed.stderr
+    assert "validation" in listed.stdout and "6 at start, then 1 every 150 tics" in listed.stdout
+
+    bad = _qd(installed, tmp_path, "config", "show", "--config", "thesis2")
+    assert bad.returncode == 2
+    assert bad.stderr.strip() == (
+        "qd: error: 'thesis2': no such config file or shipped config "
+        "(shipped: quick, thesis; or give a path to a .toml file)"
+    )
+    assert list(tmp_path.iterdir()) == []  # nothing written where it ran
