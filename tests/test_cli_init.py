@@ -30,14 +30,14 @@ def test_version_and_short_help():
 
 
 def test_config_by_name_is_the_shipped_file():
-    assert config_names() == ("quick", "thesis")
+    assert config_names() == ("medium", "quick", "thesis")
     assert load_config("quick") == load_config(REPO / "experiments" / "quick.toml")
     assert load_config("quick").source == str(REPO / "experiments" / "quick.toml")
     code, out = qd("config", "show", "--config", "quik")
     assert code == 2
     assert out.strip() == (
         "qd: error: 'quik': no such config file or shipped config "
-        "(shipped: quick, thesis; or give a path to a .toml file)"
+        "(shipped: medium, quick, thesis; or give a path to a .toml file)"
     )
 
 
@@ -45,13 +45,17 @@ def test_init_copies_configs_and_maps_whose_configs_play_the_copies(tmp_path):
     code, out = qd("init", tmp_path / "mine")
     assert code == 0, out
     mine = tmp_path / "mine"
-    assert sorted(p.name for p in (mine / "experiments").iterdir()) == ["quick.toml", "thesis.toml"]
+    assert sorted(p.name for p in (mine / "experiments").iterdir()) == [
+        "medium.toml",
+        "quick.toml",
+        "thesis.toml",
+    ]
     shipped = sorted(p.name for p in maps_dir().iterdir() if p.suffix in (".toml", ".wad"))
     assert sorted(p.name for p in (mine / "maps").iterdir()) == shipped
     assert (mine / "maps" / "validation.wad").read_bytes() == (
         maps_dir() / "validation.wad"
     ).read_bytes()
-    assert "wrote 2 configs" in out and "qd maps build --src" in out
+    assert "wrote 3 configs" in out and "qd maps build --src" in out
     cfg = load_config(mine / "experiments" / "quick.toml")  # base = thesis.toml, copied too
     assert {m.wad for m in cfg.maps.values()} == {
         str((mine / "maps" / f"{name}.wad").resolve()) for name in cfg.maps
@@ -67,8 +71,10 @@ def test_init_never_overwrites(tmp_path):
     edited.write_text("# mine\n")
     code, out = qd("init", tmp_path)
     assert code == 2 and len(out.strip().splitlines()) == 1
-    assert out.startswith(f"qd: error: {tmp_path / 'experiments' / 'quick.toml'} already exists")
-    assert "never overwrites" in out
+    first = tmp_path / "experiments" / "medium.toml"
+    assert (
+        out == f"qd: error: {first} already exists (and 16 more); qd init never overwrites a file\n"
+    )
     assert edited.read_text() == "# mine\n"
 
 
@@ -78,7 +84,9 @@ def test_a_config_naming_a_shipped_base(tmp_path):
     cfg = load_config(own)
     assert cfg.seeds == 3 and cfg.maps == load_config("quick").maps
     own.write_text('base = "quik"\n')
-    with pytest.raises(Exception, match=r"base: no shipped config 'quik' \(shipped: quick, thes"):
+    with pytest.raises(
+        Exception, match=r"base: no shipped config .quik. \(shipped: medium, quick, thes"
+    ):
         load_config(own)
 
 

@@ -361,7 +361,8 @@ def test_bad_file_is_one_line(tmp_path, text, problem):
 
 def test_missing_file(tmp_path):
     with pytest.raises(
-        QdError, match=r"nope\.toml: no such config file \(shipped, by name: quick, thesis\)$"
+        QdError,
+        match=r"nope\.toml: no such config file \(shipped, by name: medium, quick, thesis\)$",
     ):
         load_config(tmp_path / "nope.toml")
 
