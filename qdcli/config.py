@@ -44,6 +44,8 @@ MAP_NAMES = (
     "validation",
 )
 METHOD_NAMES = ("pretrain", "train", "rotate", "finetune", "finetune_rotate")
+# How modules combine into one agent (qdcli.agent.arbitrators); the first is the thesis's.
+ARBITRATORS = ("q_decomposition", "modular_q", "top_q", "monolithic")
 # ViZDoom's binary buttons (vizdoom.Button without the *_DELTA ones): the agent's
 # actions are one-hot button presses, so only these make sense as actions.
 BINARY_BUTTONS = (
@@ -179,6 +181,7 @@ class AgentConfig:
     # α=0.5 and several active binary features one update overshoots its target and
     # the weights diverge (measured: |w| ~ 1e110 after 30k health steps).
     normalize_alpha: bool = True
+    arbitrator: str = "q_decomposition"  # one of ARBITRATORS (qdcli.agent.arbitrators)
 
 
 @dataclass(frozen=True)
@@ -377,11 +380,12 @@ def _game(t: _Table) -> GameConfig:
 
 
 def _agent(t: _Table) -> AgentConfig:
-    t.only("gamma", "init_weight", "normalize_alpha")
+    t.only("gamma", "init_weight", "normalize_alpha", "arbitrator")
     return AgentConfig(
         gamma=t.number("gamma", lo=0, hi=1),
         init_weight=t.number("init_weight"),
         normalize_alpha=t.boolean("normalize_alpha"),
+        arbitrator=t.string("arbitrator", choices=ARBITRATORS, what="arbitrator"),
     )
 
 
@@ -794,6 +798,7 @@ def config_to_dict(cfg: Config) -> dict[str, Any]:
             "gamma": cfg.agent.gamma,
             "init_weight": cfg.agent.init_weight,
             "normalize_alpha": cfg.agent.normalize_alpha,
+            "arbitrator": cfg.agent.arbitrator,
         },
         "modules": {
             name: {

@@ -17,6 +17,10 @@ Dopamine-style, the runner owns the loop and the agent speaks three verbs:
 chooses without touching any episode state (evaluation). A single-module agent
 (pretraining) is the same class with one module.
 
+The same class runs the other arbitrators of qdcli.agent.arbitrators (`arbitrator=`):
+what they change is one choice in `_choose` (top_q) and one in the update (modular_q's
+bootstrap, monolithic's shared TD error); the default path is Algorithm 3 as above.
+
 Feature index arrays must hold unique, in-range, non-negative indices (binary features:
 a duplicate would count twice in Q but be updated once).
 """
@@ -30,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from qdcli.agent import arbitrators
 from qdcli.config import AgentConfig
 from qdcli.errors import QdError
 
@@ -85,6 +90,7 @@ class QDecompositionAgent:
         to decide when a module "has signal" for the obey statistics.
     rng: the agent's own generator (ε draws and tie breaks); its state is checkpointed,
         so do not share it with other consumers.
+    arbitrator: how modules combine (config.ARBITRATORS, see qdcli.agent.arbitrators).
     """
 
     def __init__(
@@ -98,6 +104,7 @@ class QDecompositionAgent:
         bias_index: Sequence[int | None] | None = None,
         normalize_alpha: bool = False,
         rng: np.random.Generator,
+        arbitrator: str = "q_decomposition",
     ) -> None:
         names = tuple(str(n) for n in module_names)
         sizes = tuple(int(n) for n in n_features)
@@ -129,6 +136,8 @@ class QDecompositionAgent:
         )
         self._rng = rng
         self._normalize = bool(normalize_alpha)
+        self._rules = arbitrators.rules(arbitrator)
+        self._bootstrap = arbitrators.bootstrap_rule(self._rules)
         self._w = [np.full((self._n_actions, n), self._init_weight) for n in sizes]
         # Q_j(s, ·) of a module without active features (shared, never written).
         self._zero_q = [0.0] * self._n_actions
@@ -162,6 +171,7 @@ class QDecompositionAgent:
             bias_index=bias_index,
             normalize_alpha=config.normalize_alpha,
             rng=rng,
+            arbitrator=config.arbitrator,
         )
 
     # ----------------------------------------------------------------- properties
@@ -177,6 +187,10 @@ class QDecompositionAgent:
     @property
     def n_actions(self) -> int:
         return self._n_actions
+
+    @property
+    def arbitrator(self) -> str:
+        return self._rules.name
 
     @property
     def bias_index(self) -> tuple[int | None, ...]:
@@ -256,7 +270,7 @@ class QDecompositionAgent:
             self._copy(features)  # raises the layout error
         next_action, next_q = self._choose(features, epsilon, self._rng, record=True)
         if learn:
-            self._update(r, next_q, next_action, alpha)
+            self._learn(r, self._bootstrap(next_q, next_action), alpha)
         self._features = self._store(features)
         self._action = next_action
         return next_action
@@ -270,14 +284,30 @@ class QDecompositionAgent:
             raise RuntimeError("end_episode() before begin_episode()")
         r = self._rewards(rewards)
         if learn:
-            self._update(r, None, 0, alpha)
+            self._learn(r, None, alpha)
         self._features = None
         self._action = None
 
-    def _update(
-        self, r: list[float], next_q: list[list[float]] | None, next_action: int, alpha: float
-    ) -> None:
-        """Sarsa(0) on every module for (s, a) -> r_j (+ γ Q_j(s', a') unless terminal):
+    def _learn(self, r: list[float], boot: list[float] | None, alpha: float) -> None:
+        """The TD update for (s, a) -> r, with boot = per module the bootstrap value
+        (Q_j(s', a'), or modular_q's max_b Q_j(s', b)), None at a terminal."""
+        if self._rules.joint_td:
+            arbitrators.joint_sarsa_update(
+                self._w,
+                self._features,
+                self._action,
+                r,
+                boot,
+                gamma=self._gamma,
+                alpha=alpha,
+                normalize=self._normalize,
+            )
+        else:
+            self._update(r, boot, alpha)
+
+    def _update(self, r: list[float], boot: list[float] | None, alpha: float) -> None:
+        """Sarsa(0) on every module for (s, a) -> r_j (+ γ boot_j unless terminal; boot_j =
+        Q_j(s', a'), or max_b Q_j(s', b) for modular_q):
 
             w_j[a, idx_s] += step_j * (target_j - Q_j(s, a)),  Q_j(s, a) = w_j[a, idx_s].sum()
 
@@ -295,7 +325,7 @@ class QDecompositionAgent:
             n = len(f)
             if not n:
                 continue
-            target = r[j] if next_q is None else r[j] + g * next_q[j][next_action]
+            target = r[j] if boot is None else r[j] + g * boot[j]
             step = alpha / n if normalize and n > 1 else alpha
             row = self._w[j][a]  # a view: the update writes through to w
             if n == 1:
@@ -330,7 +360,11 @@ class QDecompositionAgent:
         """Per module: the fraction of this episode's action choices (begin_episode and
         step, exploratory ones included) at which the module had signal and the chosen
         action was one of its own greedy actions. A module has signal when it has an
-        active feature other than its bias feature. NaN if it never had signal."""
+        active feature other than its bias feature. NaN if it never had signal.
+
+        q_decomposition, modular_q: how often the sum followed the module. top_q: how
+        often the module won or agreed with the winner. monolithic: NaN (no module
+        chooses; the columns stay so that every arbitrator's logs have one schema)."""
         return {
             name: (obeyed / signal if signal else float("nan"))
             for name, signal, obeyed in zip(
@@ -355,6 +389,7 @@ class QDecompositionAgent:
         numpy values (copies), picklable."""
         return {
             "module_names": list(self._names),
+            "arbitrator": self._rules.name,
             "n_features": list(self._sizes),
             "n_actions": self._n_actions,
             "bias_index": list(self._bias),
@@ -385,6 +420,12 @@ class QDecompositionAgent:
             obeyed = [int(x) for x in state["obeyed_steps"]]
         except (KeyError, TypeError, ValueError) as e:
             raise QdError(f"agent checkpoint is incomplete or corrupt ({e!r})") from None
+        stored = state.get("arbitrator", "q_decomposition")
+        if stored != self._rules.name:
+            raise QdError(
+                f"agent checkpoint was made by arbitrator {stored!r}; this agent's is "
+                f"{self._rules.name!r}"
+            )
         if layout != (self._names, self._sizes, self._n_actions):
             raise QdError(
                 f"agent checkpoint has modules {list(layout[0])} with features "
@@ -429,13 +470,16 @@ class QDecompositionAgent:
             qs.append(q)
         if epsilon > 0.0 and rng.random() < epsilon:
             action = int(rng.integers(self._n_actions))
+        elif self._rules.acts_by_top:
+            ties = arbitrators.top_q_candidates(qs, feats, self._n_actions)
+            action = ties[0] if len(ties) == 1 else ties[int(rng.integers(len(ties)))]
         else:
             values = self._zero_q if total is None else total
             # Exact float ties are common (all weights start equal): break them uniformly.
             best = max(values)
             ties = [i for i, v in enumerate(values) if v == best]
             action = ties[0] if len(ties) == 1 else ties[int(rng.integers(len(ties)))]
-        if record:
+        if record and self._rules.obey_rates:
             for j, (f, b, q_j) in enumerate(zip(feats, self._bias, qs, strict=True)):
                 # Unique indices: more than one active, or one that is not the bias.
                 n = len(f)

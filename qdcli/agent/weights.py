@@ -4,6 +4,11 @@ A weights file (`.npz`) holds, for each module, its (actions x features) matrix 
 JSON header: the action names, each module's feature layout (grid shape, bias) and a
 fingerprint of its grid config. Loading into a config whose grids differ is refused
 with one clear line instead of producing a silently wrong agent.
+
+A monolithic agent's file (qdcli.agent.arbitrators) has the same layout: its one weight
+vector split into the per-module blocks, Q(s, a) = Σ_j w_j[a] · x_j(s). The header's
+`joint` flag says so: the blocks are parts of one Q, not each module's value, so only a
+monolithic agent may start from or play them (`load_init_weights` refuses the others).
 """
 
 from __future__ import annotations
@@ -47,9 +52,12 @@ class ModuleWeights:
 class WeightsFile:
     actions: tuple[str, ...]
     modules: dict[str, ModuleWeights]
+    joint: bool = False  # blocks of one monolithic Q (absent in the header: False)
 
 
-def save_weights(path: Path, actions: tuple[str, ...], modules: list[ModuleWeights]) -> None:
+def save_weights(
+    path: Path, actions: tuple[str, ...], modules: list[ModuleWeights], *, joint: bool = False
+) -> None:
     header = {
         "format": FORMAT,
         "actions": list(actions),
@@ -63,6 +71,8 @@ def save_weights(path: Path, actions: tuple[str, ...], modules: list[ModuleWeigh
             for m in modules
         ],
     }
+    if joint:  # only then: every other file stays byte-identical to the format's first form
+        header["joint"] = True
     arrays = {f"w_{m.name}": np.asarray(m.weights, dtype=np.float64) for m in modules}
     buf = io.BytesIO()
     np.savez(buf, header=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8), **arrays)
@@ -84,11 +94,14 @@ def load_weights(path: Path) -> WeightsFile:
                 if list(w.shape) != m["shape"] or w.shape[0] != len(header["actions"]):
                     raise ValueError(f"module {m['name']}: matrix shape {w.shape} is inconsistent")
                 modules[m["name"]] = ModuleWeights(m["name"], w, bool(m["bias"]), m["fingerprint"])
+            joint = header.get("joint", False)
+            if not isinstance(joint, bool):
+                raise ValueError(f"joint must be true or false, got {joint!r}")
     except QdError:
         raise
     except (OSError, ValueError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as err:
         raise QdError(f"{path}: corrupt weights file ({err})") from None
-    return WeightsFile(tuple(header["actions"]), modules)
+    return WeightsFile(tuple(header["actions"]), modules, joint)
 
 
 def check_compatible(
@@ -161,6 +174,12 @@ def load_init_weights(path: Path, cfg: Config, modules: list[Module]) -> list[np
     """Weights for `modules` from a weights file, checked against the config and
     converted to each module's layout (the pretrain bias column dropped or kept)."""
     file = load_weights(path)
+    if file.joint and cfg.agent.arbitrator != "monolithic":
+        raise QdError(
+            f"{path}: weights of a monolithic agent (blocks of one joint Q, not per-module "
+            f"values); only agent.arbitrator = 'monolithic' can start from or play them, "
+            f"the config has {cfg.agent.arbitrator!r}"
+        )
     out = []
     for m in modules:
         stored = check_compatible(file, path, cfg.game.actions, cfg.modules[m.name])

@@ -7,6 +7,12 @@ are each seed's mean over its training episodes in the last 10% of its training 
 then averaged over seeds. A pretrain run gives one row per module (phase): its
 evaluations are on that module's own map.
 
+Ranking: among the rows evaluated on the same map(s), each row's `p_beats_others` is
+its mean probability of improvement over every other such row (P(X > Y) where it is X,
+1 - P(X > Y) where it is Y), and `rank` orders rows by it (1 = best; equal values share
+the better rank). Each row also names the arbitrator its run's config used, so
+`experiments/arbitrators.toml`'s summary ranks the arbitrators.
+
 `summarize` returns plain DataFrames; `render_*` turn them into a rich table, CSV or
 Markdown text. Nothing here prints.
 """
@@ -70,6 +76,7 @@ def _row(run, phase, evals, episodes, ci, n_boot, seed) -> dict:
     row = {
         "run": run.name,
         "method": run.method,
+        "arbitrator": run.config.get("agent", {}).get("arbitrator", "q_decomposition"),
         "phase": phase,
         "eval_map": ", ".join(sorted(evals["map"].unique())),
         "seeds": int(len(x)),
@@ -130,7 +137,23 @@ def summarize(
         )
         pairs.append({"x": _label(a), "y": _label(b), "poi": p, "lo": lo, "hi": hi})
     table = pd.DataFrame([{k: v for k, v in r.items() if k != "_scores"} for r in rows])
-    return table, pd.DataFrame(pairs, columns=["x", "y", "poi", "lo", "hi"])
+    pairs = pd.DataFrame(pairs, columns=["x", "y", "poi", "lo", "hi"])
+    return _ranked(table, [_label(r) for r in rows], pairs), pairs
+
+
+def _ranked(table: pd.DataFrame, labels: list[str], pairs: pd.DataFrame) -> pd.DataFrame:
+    """The rows with p_beats_others and rank (see the module docstring)."""
+    wins: dict[str, list[float]] = {label: [] for label in labels}
+    for p in pairs.itertuples():
+        wins[p.x].append(p.poi)
+        wins[p.y].append(1.0 - p.poi)
+    table["p_beats_others"] = [float(np.mean(wins[lb])) if wins[lb] else math.nan for lb in labels]
+    table["rank"] = (
+        table.groupby("eval_map")["p_beats_others"]
+        .rank(ascending=False, method="min")
+        .astype("Int64")
+    )
+    return table
 
 
 def _label(row: dict) -> str:
@@ -154,7 +177,7 @@ def display_rows(rows: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
     """Human-readable header and cells (CIs as 'mean [lo, hi]')."""
     header = ["run", "method", "seeds", "steps/seed", "eval map", "final mean [95% CI]",
               "IQM [95% CI]", "max", "best seed", "obey " + "/".join(MODULE_NAMES),
-              "episodes"]  # fmt: skip
+              "episodes", "arbitrator", "P(> others)", "rank"]  # fmt: skip
     cells = []
     for _, r in rows.iterrows():
         label = r["run"] if r["phase"] == r["method"] else f"{r['run']} [{r['phase']}]"
@@ -171,6 +194,9 @@ def display_rows(rows: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
                 str(r["best_seed"]),
                 "/".join(_num(r[c], 2) for c in OBEY),
                 f"{r['episodes']:,}",
+                r["arbitrator"],
+                _num(r["p_beats_others"], 2),
+                "-" if pd.isna(r["rank"]) else str(r["rank"]),
             ]
         )
     return header, cells
@@ -184,8 +210,8 @@ def display_pairs(pairs: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
 
 # The terminal gets two narrower tables instead of one too wide for 80 columns.
 _SCORE_COLUMNS = ("run", "seeds", "steps/seed", "eval map", "final mean [95% CI]",
-                  "IQM [95% CI]", "max", "best seed")  # fmt: skip
-_BEHAVIOUR_COLUMNS = ("run", "method", "obey " + "/".join(MODULE_NAMES), "episodes")
+                  "IQM [95% CI]", "max", "best seed", "P(> others)", "rank")  # fmt: skip
+_BEHAVIOUR_COLUMNS = ("run", "method", "arbitrator", "obey " + "/".join(MODULE_NAMES), "episodes")
 
 
 def render_tables(rows: pd.DataFrame, pairs: pd.DataFrame) -> list[Table]:

@@ -80,7 +80,8 @@ def weights_figures(
                 f"({len(actions)}, {cells + 1}) with bias"
             )
         stem, words = _weights_source(path)
-        stem, title = f"{stem}-{name}", f"{name} module weights ({words})"
+        what = "block of the monolithic agent's joint Q" if wf.joint else "module weights"
+        stem, title = f"{stem}-{name}", f"{name} {what} ({words})"
         if grid.get("type") == "distance":
             fig = plots.weights_rays(
                 w,

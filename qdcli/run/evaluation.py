@@ -40,6 +40,7 @@ def run_evaluation(task: EvalTask, progress: ProgressFn | None = None) -> None:
         init_weight=cfg.agent.init_weight,
         bias_index=[m.layout.bias_index for m in modules],
         rng=np.random.default_rng([task.seed, 0xE7A1]),
+        arbitrator=cfg.agent.arbitrator,
     )
     for m, w in zip(modules, load_init_weights(task.weights, cfg, modules), strict=True):
         agent.set_weights(m.name, w)

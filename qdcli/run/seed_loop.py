@@ -175,6 +175,7 @@ class _Seed:
             bias_index=[m.layout.bias_index for m in modules],
             normalize_alpha=self.cfg.agent.normalize_alpha,
             rng=np.random.default_rng([self.task.seed, st.phase_index, 0xA6E]),
+            arbitrator=self.cfg.agent.arbitrator,
         )
         if st.agent is not None:
             agent.load_state_dict(st.agent)
@@ -354,7 +355,11 @@ class _Seed:
                         module_fingerprint(actions, self.cfg.modules[name]),
                     )
                 )
-        write_weights_file(self.dir / "weights.npz", actions, entries)
+        # A monolithic agent over several modules learned one joint Q (weights.py).
+        joint = self.cfg.agent.arbitrator == "monolithic" and any(
+            len(p.modules) > 1 for p in self.task.phases
+        )
+        write_weights_file(self.dir / "weights.npz", actions, entries, joint=joint)
 
     def _report(
         self,
