@@ -436,3 +436,24 @@ def test_a_train_run_of_each_arbitrator_is_deterministic(tmp_path, arbitrator):
         code, out = _qd("plot", "--weights", weights, "--out", tmp_path / "fig")
         assert code == 0, out
         assert len(list((tmp_path / "fig").glob("weights-one-seed0-*.png"))) == 5
+
+
+def test_summary_ranks_runs_by_mean_probability_of_improvement(tmp_path):
+    from test_summary import make_run
+
+    from qdcli.analysis import summary
+
+    runs = [
+        make_run(tmp_path, "a", "train", [100, 200, 300]),
+        make_run(tmp_path, "b", "train", [10, 20, 30]),
+        make_run(tmp_path, "c", "train", [150, 160, 170]),
+    ]
+    toml = runs[2] / "run.toml"
+    toml.write_text(toml.read_text() + '\n[config.agent]\narbitrator = "top_q"\n')
+    rows, pairs = summary.summarize(runs, n_boot=50)
+    # P(a > b) = 1, P(a > c) = 6/9 (100 loses to all three of c), P(b > c) = 0.
+    assert rows["p_beats_others"].tolist() == pytest.approx([(1 + 6 / 9) / 2, 0.0, (3 / 9 + 1) / 2])
+    assert rows["rank"].tolist() == [1, 3, 2]
+    assert rows["arbitrator"].tolist() == ["q_decomposition", "q_decomposition", "top_q"]
+    md = summary.render_markdown(rows, pairs)
+    assert "| top_q | 0.67 | 2 |" in md
