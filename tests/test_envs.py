@@ -3,8 +3,6 @@ checker, the maps' end rules under a random policy, seeding, rewards, and regist
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import warnings
 from dataclasses import replace
 
@@ -272,32 +270,3 @@ def test_the_mo_variant_returns_the_reward_vector(make_env):
     linear = mo_gym.wrappers.LinearReward(vector, weight=weights)
     _, weighted, _, _, _ = play(linear, actions, seed=2)
     np.testing.assert_allclose(weighted, np.array(mo_rewards) @ weights, rtol=1e-6)
-
-
-_FRESH_PROCESS = """
-import sys
-import gymnasium as gym
-assert "qdcli" not in sys.modules
-env = gym.make("qdcli.envs:qd/Validation-v0")
-mo = gym.make("qd/Validation-mo-v0")  # registered by the import above
-obs, info = env.reset(seed=0)
-_, r, *_ = env.step(0)
-mo.reset(seed=0)
-_, v, *_ = mo.step(0)
-assert "qdcli" in sys.modules  # imported by gymnasium, through the id
-print(type(env.unwrapped).__name__, obs.shape[0], type(r).__name__, v.shape, v.dtype)
-env.close(); mo.close()
-"""
-
-
-@pytest.mark.engine
-def test_gymnasium_make_works_in_a_fresh_process_without_importing_qdcli(tmp_path):
-    out = subprocess.run(
-        [sys.executable, "-c", _FRESH_PROCESS],
-        cwd=tmp_path,  # not the repository: the installed package and its shipped config
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["DoomEnv", str(N_FEATURES), "float", "(5,)", "float32"]

@@ -55,13 +55,18 @@ def installed(tmp_path_factory) -> Path:
 
 
 def _qd(target: Path, cwd: Path, *args: str) -> subprocess.CompletedProcess:
-    """`python -S -m qdcli ARGS` in `cwd`: -S skips site-packages' .pth files, so the
-    editable install of the source tree is invisible; PYTHONPATH gives the wheel's copy
-    first, then this interpreter's third-party packages."""
+    """`python -S -m qdcli ARGS` in `cwd` (see `_python`)."""
+    return _python(target, cwd, "-m", "qdcli", *args)
+
+
+def _python(target: Path, cwd: Path, *args: str) -> subprocess.CompletedProcess:
+    """`python -S ARGS` in `cwd`: -S skips site-packages' .pth files, so the editable
+    install of the source tree is invisible; PYTHONPATH gives the wheel's copy first,
+    then this interpreter's third-party packages."""
     env = dict(os.environ, PYTHONPATH=f"{target}{os.pathsep}{sysconfig.get_paths()['purelib']}")
     env.pop("PYTHONSAFEPATH", None)
     return subprocess.run(
-        [sys.executable, "-S", "-m", "qdcli", *args],
+        [sys.executable, "-S", *args],
         cwd=cwd,
         env=env,
         capture_output=True,
@@ -92,3 +97,29 @@ def test_the_wheel_runs_from_an_empty_folder(installed, tmp_path):
         "(shipped: medium, quick, thesis; or give a path to a .toml file)"
     )
     assert list(tmp_path.iterdir()) == []  # nothing written where it ran
+
+
+# gymnasium.make by id, qdcli not imported by hand: Gymnasium 1.x has no plugin entry
+# points, the "module:id" form imports the registering package.
+_GYM_MAKE = """
+import sys
+import gymnasium as gym
+assert "qdcli" not in sys.modules
+env = gym.make("qdcli.envs:qd/Validation-v0")
+mo = gym.make("qd/Validation-mo-v0")  # registered by the import above
+obs, info = env.reset(seed=0)
+_, r, *_ = env.step(0)
+mo.reset(seed=0)
+_, v, *_ = mo.step(0)
+print(sys.modules["qdcli"].__file__.startswith(sys.argv[1]), obs.shape[0], type(r).__name__)
+print(v.shape, v.dtype, mo.unwrapped.reward_space.shape)
+env.close(); mo.close()
+"""
+
+
+@pytest.mark.engine
+def test_the_wheel_makes_the_gymnasium_environments(installed, tmp_path):
+    made = _python(installed, tmp_path, "-c", _GYM_MAKE, str(installed))
+    assert made.returncode == 0, made.stderr
+    assert made.stdout.split("\n")[:2] == ["True 330 float", "(5,) float32 (5,)"]
+    assert list(tmp_path.iterdir()) == []
