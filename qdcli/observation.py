@@ -89,6 +89,7 @@ class Observation:
     x: float
     y: float
     angle: float
+    shots: int = 0  # shots fired this episode (our maps' shot counter; 0 on other WADs)
     objects: VisibleObjects = field(default_factory=VisibleObjects.empty)
     rays: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))
     done: bool = False

@@ -230,3 +230,29 @@ def test_episode_k_of_seed_s_is_the_same_episode_whatever_came_before():
         trajectory(b, seeds[0])
         trajectory(b, seeds[1])
         assert trajectory(b, seeds[3]) == first
+
+
+def test_every_shot_is_counted_once_and_a_drain_under_attack_is_no_shot():
+    """On the ammo map (a shell drained every 8 tics) with 50 shells: lone ATTACKs
+    (their shell is spent in the next step, under another action) and held ATTACK.
+    The summed step shots equal the counter and the shells fired; steps where ATTACK
+    was pressed and the drain took a shell without a shot occur and count nothing
+    (reading shots from shell decreases took them for shots)."""
+    with GameSession(CFG.maps["ammo_gathering"], CFG.game, extra_args=("+sv_cheats 1",)) as s:
+        s.new_episode(1)
+        s.game.send_game_command("give Shell 50")
+        obs = s.step(TURN_LEFT)
+        start_shells, start_tic = obs.shells, s.episode_tic()
+        counted = drain_under_attack = lone = 0
+        for t in range(100):  # ~37 shells drained + ~8 fired: never empty
+            a = ATTACK if t % 15 == 0 or 60 <= t < 90 else TURN_LEFT
+            obs2 = s.step(a)
+            ev = step_events(obs, obs2, a, ATTACK)
+            counted += ev.shots
+            drain_under_attack += a == ATTACK and obs2.shells < obs.shells and not ev.shots
+            lone += a == TURN_LEFT and ev.shots
+            obs = obs2
+        drained = (s.episode_tic() - start_tic) // 8  # the drain: one shell every 8 tics
+    assert obs.shells > 0 and counted == obs.shots >= 6
+    assert start_shells - obs.shells - counted in (drained, drained + 1)
+    assert lone >= 4 and drain_under_attack >= 1

@@ -15,7 +15,7 @@ import vizdoom
 
 from qdcli.config import BUTTONS, MAP_NAMES
 from qdcli.world.build import MAP_SOURCES_DIR, load
-from qdcli.world.engine import GAME_VARIABLES
+from qdcli.world.engine import GAME_VARIABLES, SHOTS_VARIABLE
 from qdcli.world.mapsource import ITEM_ACTORS, MONSTER_ACTORS
 
 pytestmark = pytest.mark.engine
@@ -115,6 +115,33 @@ GAIN = {
 def _after_pickup(actor: str, before) -> float:
     var, amount, cap = GAIN[actor]
     return cap if amount is None else min(cap, before[V[var]] + amount)
+
+
+def test_the_shot_counter_counts_each_shell_fired_and_not_the_drain(map_game):
+    """Tic by tic on the ammo map (1 shell drained every 8 tics): the shells lost are
+    exactly the counter's rise plus the drain's one shell."""
+    game = map_game("ammo_gathering", episode_start_time=1)
+    shots_var = getattr(vizdoom.GameVariable, SHOTS_VARIABLE)
+    fired = 0
+    for seed in range(3):
+        game.set_seed(seed)
+        game.new_episode()
+        game.send_game_command("give Shell 50")
+        game.advance_action(1)
+        shells, shots = game.get_state().game_variables[[V["AMMO3"], V[SHOTS_VARIABLE]]]
+        for t in range(400):  # ATTACK held in bursts of 5 + seed tics, released as long
+            attack = (t // (5 + seed)) % 2 == 0
+            game.make_action([int(b == "ATTACK" and attack) for b in BUTTONS], 1)
+            v = game.get_state().game_variables
+            drained = int(game.get_episode_time() % 8 == 1 and shells > 0)
+            rise = v[V[SHOTS_VARIABLE]] - shots
+            assert shells - v[V["AMMO3"]] == rise + drained, (seed, t)
+            assert rise in (0, 1), (seed, t)
+            fired += rise
+            shells, shots = v[V["AMMO3"]], v[V[SHOTS_VARIABLE]]
+        assert game.get_game_variable(shots_var) == shots
+        assert v[V["SELECTED_WEAPON"]] == 3  # the never-owned counter weapon is never picked
+    assert fired >= 20  # about 8 shots an episode: the check above saw real shots
 
 
 def test_health_drain_kills_an_idle_player(map_game):

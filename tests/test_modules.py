@@ -75,6 +75,7 @@ def obs(
     armor=0.0,
     shells=20,
     kills=0,
+    shots=0,
     x=0.0,
     y=0.0,
     rays=(),
@@ -97,6 +98,7 @@ def obs(
         x=x,
         y=y,
         angle=0.0,
+        shots=shots,
         objects=seen,
         rays=np.array(rays, np.float32),
         done=done,
@@ -185,23 +187,25 @@ def test_shell_and_shellbox_pickups():
     assert events(obs(shells=48), obs(shells=50)) == StepEvents(pickups_ammo=1)  # capped
 
 
-def test_a_shot_spends_one_shell_only_with_attack_pressed():
-    assert events(obs(shells=20), obs(shells=19), ATTACK) == StepEvents(shots=1)
-    assert events(obs(shells=20), obs(shells=19), TURN) == StepEvents()  # a drain
-    assert events(obs(shells=20), obs(shells=20), ATTACK) == StepEvents()  # weapon not ready
-    assert events(obs(shells=20), obs(shells=18), ATTACK) == StepEvents(shots=1)  # + drain
-    # ATTACK held while the weapon is not ready: a whole Shell is a pickup, not a shot.
+def test_shots_come_from_the_shot_counter_whatever_the_shells_do():
+    # The shell fired by an ATTACK is spent in the next step, whatever is pressed then.
+    assert events(obs(shells=20, shots=3), obs(shells=19, shots=4)) == StepEvents(shots=1)
+    assert events(obs(shells=20), obs(shells=19), ATTACK) == StepEvents()  # a drain, no shot
+    assert events(obs(shells=20), obs(shells=18, shots=1)) == StepEvents(shots=1)  # + drain
     assert events(obs(shells=20), obs(shells=24), ATTACK) == StepEvents(pickups_ammo=1)
-    assert events(obs(shells=20), obs(shells=40), ATTACK) == StepEvents(pickups_ammo=1)
+    # A counter that went back (a terminal observation's reset variables) is no shot.
+    assert events(obs(shots=5), obs(shots=0)) == StepEvents()
 
 
 def test_pickup_and_shot_in_the_same_step():
-    assert events(obs(shells=20), obs(shells=23), ATTACK) == StepEvents(pickups_ammo=1, shots=1)
-    assert events(obs(shells=20), obs(shells=39), ATTACK) == StepEvents(pickups_ammo=1, shots=1)
+    assert events(obs(shells=20), obs(shells=23, shots=1)) == StepEvents(pickups_ammo=1, shots=1)
+    assert events(obs(shells=20), obs(shells=39, shots=1)) == StepEvents(pickups_ammo=1, shots=1)
     # Pickup to the cap, then the shot: 46 -> 50 -> 49.
-    assert events(obs(shells=46), obs(shells=49), ATTACK) == StepEvents(pickups_ammo=1, shots=1)
-    # Ambiguous (documented): shot then a pickup capped at 50 reads as a pickup alone.
-    assert events(obs(shells=47), obs(shells=50), ATTACK) == StepEvents(pickups_ammo=1)
+    assert events(obs(shells=46), obs(shells=49, shots=1)) == StepEvents(pickups_ammo=1, shots=1)
+    # Once ambiguous with shots read from shells: a shot, then a pickup capped at 50.
+    assert events(obs(shells=47), obs(shells=50, shots=1)) == StepEvents(pickups_ammo=1, shots=1)
+    # ... and a ShellBox to the cap, then a shot (33 -> 50 -> 49): one pickup, not four.
+    assert events(obs(shells=33), obs(shells=49, shots=1)) == StepEvents(pickups_ammo=1, shots=1)
 
 
 def test_shell_pickup_while_shells_drain():
@@ -225,7 +229,7 @@ def test_armor_pickups_and_drain():
 
 def test_kills():
     assert events(obs(kills=2), obs(kills=3), ATTACK) == StepEvents(kills=1)
-    assert events(obs(kills=2, shells=5), obs(kills=4, shells=4), ATTACK) == StepEvents(
+    assert events(obs(kills=2, shells=5), obs(kills=4, shells=4, shots=1)) == StepEvents(
         kills=2, shots=1
     )
 

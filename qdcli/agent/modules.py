@@ -65,24 +65,22 @@ NO_EVENTS = _NO_EVENTS
 def step_events(prev: Observation, obs: Observation, action: int, attack_action: int) -> StepEvents:
     """Pickups, kills and shots between `prev` and `obs`, from game-variable deltas.
 
-    action: the action index taken in the step; attack_action: the index of ATTACK
-    (a shot is only possible while it is pressed, which tells a shot from a drain).
+    action, attack_action: the action taken and the index of ATTACK. No longer
+    needed (shots come from the shot counter); kept so that callers need not change.
 
     Assumptions (our maps; ENGINE.md): health, armor and shells only rise by pickups;
-    a map may drain them slowly (at most a few units per step); a step is shorter than
-    the shotgun's refire time (37 tics), so at most one shot per step.
+    a map may drain them slowly (at most a few units per step).
 
+    - shots: the rise of the maps' shot counter (`Observation.shots`), which counts
+      exactly the shells the shotgun fires and nothing a drain takes. A shell is spent
+      3 tics after ATTACK is pressed, so with frameskip 3 a shot lands in the step
+      after its ATTACK.
     - health: a rise of g is ceil(g / 25) medikits (a medikit less a drain, or capped
       at 100, still counts as one).
     - armor: any rise is one armor (Green sets 100, Blue 200: two in one step look like one).
-    - shells: with ATTACK pressed, a fall, or a rise that is not a whole number of
-      4-shell units (+3 = shot + Shell, +19 = shot + ShellBox), is one shot. The rise
-      plus the shot is then decoded into the fewest Shell (4) / ShellBox (20) pickups;
-      a rise that ends at the cap counts as one pickup. Ambiguous, counted as no shot:
-      a shot and a pickup that ends at the cap (47 -> 46 -> 50 reads like 47 -> 50),
-      and a pickup to the cap then a shot whose net rise is a multiple of 4
-      (33 -> 50 -> 49 reads as four Shells). A drain unit falling on a step with
-      ATTACK pressed but no shot reads as a shot. All need a rare coincidence.
+    - shells: the rise plus the shells fired is decoded into the fewest Shell (4) /
+      ShellBox (20) pickups, rounding up to whole 4-shell units (a drain of up to 3
+      in the step is absorbed); a rise that ends at the cap counts as one pickup.
     - kills: the rise of the kill count.
 
     On the step the player dies only kills are counted: the terminal observation of a
@@ -98,13 +96,9 @@ def step_events(prev: Observation, obs: Observation, action: int, attack_action:
     pickups_health = math.ceil(health_gain / MEDIKIT_AMOUNT) if health_gain > 0 else 0
     pickups_armor = 1 if obs.armor > prev.armor else 0
 
-    shell_delta = obs.shells - prev.shells
-    shots = 0
-    if action == attack_action and (
-        shell_delta < 0 or (shell_delta > 0 and obs.shells < SHELL_CAP and shell_delta % 4)
-    ):
-        shots = 1
-    shell_gain = shell_delta + shots
+    shots = obs.shots - prev.shots
+    shots = shots if shots > 0 else 0
+    shell_gain = obs.shells - prev.shells + shots
     pickups_ammo = 0
     if shell_gain > 0:
         if obs.shells >= SHELL_CAP:

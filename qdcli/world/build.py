@@ -59,7 +59,8 @@ def reach(src: MapSource) -> int:
 def decorate_text(src: MapSource) -> str:
     """The DECORATE lump: only the actors this map uses, in a fixed order."""
     r = reach(src)
-    parts = [decorate.player_class(src.health, src.shells), decorate.item_classes()]
+    parts = [decorate.shot_counter(), decorate.player_class(src.health, src.shells)]
+    parts.append(decorate.item_classes())
     if any(t.kind == "passive_imp" for t in src.things) or (
         src.spawner and src.spawner.monster == "PassiveImp"
     ):

@@ -2,6 +2,8 @@
 
 Every in-map mechanic is a DECORATE actor placed as a map thing:
 - QdPlayer: the shotgun-only player class, its start health and shells from the map.
+- QdShotgun: the stock shotgun counting its shots in QdShotCount, read by ViZDoom as
+  the ammo of weapon slot SHOT_COUNTER_SLOT (ViZDoom has no shot variable).
 - QdShell / QdShellBox: plain subclasses, so a ticker can count them (a `Shell`
   check would also match the shells the player carries and never reach zero).
 - PassiveImp: an imp that roams with A_Wander and has no attack states.
@@ -81,9 +83,13 @@ def _actor(header: str, body: str) -> str:
     return f"actor {header}\n{{\n  {body}\n}}\n"
 
 
+SHOT_COUNTER_SLOT = 9
+"""Weapon slot whose ammo is the shot counter: ViZDoom's AMMO<slot> reads it."""
+
+
 def player_class(health: int, shells: int) -> str:
     """The shotgun-only player: only slot 3, `health` at spawn (max 100), `shells` shells."""
-    items = '  Player.StartItem "Shotgun"\n'
+    items = '  Player.StartItem "QdShotgun"\n'
     if shells:
         items += f'  Player.StartItem "Shell", {shells}\n'
     return (
@@ -91,7 +97,30 @@ def player_class(health: int, shells: int) -> str:
         f"  Health {health}\n  Player.MaxHealth 100\n"
         '  Player.DisplayName "QdPlayer"\n'
         f"{items}"
-        "  Player.WeaponSlot 3, Shotgun\n}\n"
+        "  Player.WeaponSlot 3, QdShotgun\n"
+        f"  Player.WeaponSlot {SHOT_COUNTER_SLOT}, QdShotTally\n}}\n"
+    )
+
+
+def shot_counter() -> str:
+    """The stock shotgun, counting its shots in QdShotCount (ViZDoom has no shot variable).
+
+    QdShotgun's Fire state is the stock one plus two 0-tic frames on the tic of
+    A_FireShotgun: when a shell is there to spend, give one QdShotCount. A drain that
+    takes shells never touches it, and a Fire without a shell (the drain took the
+    last one) counts nothing, as A_FireShotgun then fires nothing. QdShotCount is
+    the ammo of QdShotTally, a weapon the player never owns, put in slot
+    SHOT_COUNTER_SLOT only because ViZDoom's AMMO<n> reads the ammo of slot n's weapon.
+    """
+    return (
+        "actor QdShotCount : Ammo\n{\n  +INVENTORY.IGNORESKILL\n"
+        "  Inventory.MaxAmount 1000000\n  Ammo.BackpackMaxAmount 1000000\n}\n"
+        'actor QdShotTally : Weapon\n{\n  Weapon.AmmoType "QdShotCount"\n}\n'
+        "actor QdShotgun : Shotgun\n{\n  States\n  {\n  Fire:\n    SHTG A 3\n"
+        '    SHTG A 0 A_JumpIfNoAmmo("Shoot")\n'
+        '    SHTG A 0 A_GiveInventory("QdShotCount", 1)\n'
+        "  Shoot:\n    SHTG A 7 A_FireShotgun\n    SHTG BC 5\n    SHTG D 4\n"
+        "    SHTG CB 5\n    SHTG A 3\n    SHTG A 7 A_ReFire\n    Goto Ready\n  }\n}\n"
     )
 
 

@@ -20,6 +20,10 @@ import vizdoom
 
 from qdcli import config
 from qdcli.errors import QdError
+from qdcli.world.decorate import SHOT_COUNTER_SLOT
+
+SHOTS_VARIABLE = f"AMMO{SHOT_COUNTER_SLOT}"
+"""Shots fired this episode: our maps' shot counter, read as the ammo of its weapon slot."""
 
 GAME_VARIABLES = (
     "HEALTH",
@@ -32,6 +36,7 @@ GAME_VARIABLES = (
     "SELECTED_WEAPON",
     "DEAD",
     "ITEMCOUNT",
+    SHOTS_VARIABLE,
 )
 """Game variables every game reports, in this order (`game.get_state().game_variables`)."""
 

@@ -23,6 +23,7 @@ from qdcli.world import engine
 
 # Order of state.game_variables; engine.create_game registers at least these.
 _VARS = ("HEALTH", "ARMOR", "AMMO3", "KILLCOUNT", "POSITION_X", "POSITION_Y", "ANGLE")
+_VARS += (engine.SHOTS_VARIABLE,)
 
 # ENGINE.md: the depth buffer holds perpendicular distance / 7.2 map units (uint8).
 DEPTH_UNITS_PER_VALUE = 7.2
@@ -201,7 +202,8 @@ class GameSession:
         if g.is_episode_finished():
             return self._terminal(self._end_reason())
         state = g.get_state()
-        health, armor, shells, kills, x, y, angle = self._pick_vars(state.game_variables.tolist())
+        v = self._pick_vars(state.game_variables.tolist())
+        health, armor, shells, kills, x, y, angle, shots = v
         shells = int(shells)
         done = self._ends_on_no_ammo and shells <= 0
         return Observation(
@@ -213,6 +215,7 @@ class GameSession:
             x=x,
             y=y,
             angle=angle,
+            shots=int(shots),
             objects=self._visible(state.labels, x, y, angle) if self._labels else _NO_OBJECTS,
             rays=self._sample_rays(state.depth_buffer) if self._rays else _NO_RAYS,
             done=done,
@@ -231,6 +234,7 @@ class GameSession:
             x=g.get_game_variable(gv.POSITION_X),
             y=g.get_game_variable(gv.POSITION_Y),
             angle=g.get_game_variable(gv.ANGLE),
+            shots=int(g.get_game_variable(getattr(gv, engine.SHOTS_VARIABLE))),
             done=True,
             end_reason=reason,
         )
