@@ -184,6 +184,35 @@ def test_rooms_overlapping_along_an_edge_are_refused(tmp_path):
         build_source(load_source(_write(tmp_path, text)))
 
 
+@pytest.mark.parametrize(
+    "annex, overlaps",
+    [
+        ("[400, 400, 900, 900]", True),  # corners cross
+        ("[-200, -200, 0, 0]", True),  # inside the first room
+        ("[-600, -600, 600, 600]", True),  # holds the first room
+        ("[-500, -500, 500, 500]", True),  # the same floor
+        ("[500, -100, 900, 100]", False),  # a corridor touching an edge: an opening
+        ("[500, 500, 900, 900]", False),  # touching at a corner only
+    ],
+)
+def test_overlapping_rooms_are_refused_naming_the_file_and_both_rooms(tmp_path, annex, overlaps):
+    text = GOOD + f'[[rooms]]\nname = "annex"\nrect = {annex}\n'
+    path = _write(tmp_path, text)
+    if not overlaps:
+        assert len(load_source(path).rooms) == 2
+        return
+    with pytest.raises(QdError) as err:
+        load_source(path)
+    assert str(err.value) == f"{path}: rooms 'room0' and 'annex' overlap"
+
+
+def test_overlap_is_found_between_polygons_too(tmp_path):
+    triangle = "polygon = [[0, 600], [700, -100], [700, 600]]"  # cuts the room's corner
+    path = _write(tmp_path, GOOD + f'[[rooms]]\nname = "wedge"\n{triangle}\n')
+    with pytest.raises(QdError, match="rooms 'room0' and 'wedge' overlap"):
+        load_source(path)
+
+
 def _broken_wad(tmp_path, extra: str):
     lumps = read_wad(build_map("health_gathering"))
     lumps = [(n, d + extra.encode() if n == "DECORATE" else d) for n, d in lumps]

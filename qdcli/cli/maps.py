@@ -118,6 +118,7 @@ def check(
 ) -> None:
     """Load a map in a child process and report whether the engine accepts it."""
     if target in MAP_NAMES:
+        maps.load(target, src)  # the source's own rules first (e.g. no overlapping rooms)
         path = Path(src or maps.MAP_SOURCES_DIR) / f"{target}.wad"
     elif target.endswith(".wad") or Path(target).is_file():
         path = Path(target)

@@ -1,6 +1,7 @@
 """Declarative map sources (maps/<name>.toml): load, validate, and model.
 
-A source holds geometry (rooms as rectangles or polygons, with obstacles cut out),
+A source holds geometry (rooms as rectangles or polygons, with obstacles cut out;
+rooms may touch along edges, where they open into each other, but never overlap),
 things (items and monsters by kind at fixed spots), player start spots, the monster
 spawner's spots, and the in-map rules (player start health and shells, drains, the
 spawner, what ends the map). Distances are map units, angles degrees
@@ -93,6 +94,56 @@ def _segments_cross(a: Point, b: Point, c: Point, d: Point) -> bool:
     return o1 * o2 < 0 and o3 * o4 < 0
 
 
+def _edge_cuts(a: Point, b: Point, poly: tuple[Point, ...]) -> list[float]:
+    """Sorted parameters t in [0, 1] where segment ab meets an edge of `poly`."""
+    rx, ry = b[0] - a[0], b[1] - a[1]
+    ts = {0.0, 1.0}
+    n = len(poly)
+    for i in range(n):
+        c, d = poly[i], poly[(i + 1) % n]
+        sx, sy = d[0] - c[0], d[1] - c[1]
+        qx, qy = c[0] - a[0], c[1] - a[1]
+        denom = rx * sy - ry * sx
+        if denom:
+            t, u = (qx * sy - qy * sx) / denom, (qx * ry - qy * rx) / denom
+            if 0 <= t <= 1 and 0 <= u <= 1:
+                ts.add(t)
+        elif qx * ry - qy * rx == 0:  # collinear: cut where the other edge's ends lie
+            for px, py in (c, d):
+                t = ((px - a[0]) * rx + (py - a[1]) * ry) / (rx * rx + ry * ry)
+                if 0 <= t <= 1:
+                    ts.add(t)
+    return sorted(ts)
+
+
+def _enters(p: tuple[Point, ...], q: tuple[Point, ...]) -> bool:
+    """Does floor just inside p's boundary lie inside q? Tested at the middle of every
+    piece of p's edges between their meetings with q, a hair towards p's inside."""
+    side = 1 if signed_area(p) > 0 else -1  # counter-clockwise: the inside is on the left
+    n = len(p)
+    for i in range(n):
+        a, b = p[i], p[(i + 1) % n]
+        rx, ry = b[0] - a[0], b[1] - a[1]
+        norm = (rx * rx + ry * ry) ** 0.5
+        nx, ny = -ry / norm * side * 1e-6, rx / norm * side * 1e-6
+        ts = _edge_cuts(a, b, q)
+        for t0, t1 in zip(ts, ts[1:], strict=False):
+            t = (t0 + t1) / 2
+            if t1 - t0 > 1e-9 and _inside(q, a[0] + rx * t + nx, a[1] + ry * t + ny):
+                return True
+    return False
+
+
+def _overlap(p: tuple[Point, ...], q: tuple[Point, ...]) -> bool:
+    """The floors of two simple polygons share area (touching edges or corners do not).
+
+    Either boundary then passes through the other's inside, or one polygon holds the
+    other (or both are the same): in every case floor just inside one boundary lies
+    inside the other polygon.
+    """
+    return _enters(p, q) or _enters(q, p)
+
+
 class _Reader:
     """Typed access to one TOML table, with errors naming the file and the key."""
 
@@ -181,6 +232,12 @@ def load_source(path: str | Path) -> MapSource:
         wall = t.get("wall", str, "STARTAN2")
         rooms.append(Room(outline, holes, sector, wall, t.get("obstacle_wall", str, "GRAY1")))
         names.append(t.get("name", str, f"room{i}"))
+    # Rooms may touch along edges but not share floor: each room becomes its own
+    # sector, and overlapping rooms would build crossing walls.
+    for i, room in enumerate(rooms):
+        for j in range(i):
+            if _overlap(rooms[j].outline, room.outline):
+                top.fail(f"rooms '{names[j]}' and '{names[i]}' overlap")
 
     def place(kinds: dict, key: str) -> list[Thing]:
         out = []
