@@ -43,7 +43,7 @@ MAP_NAMES = (
     "deathmatch_practice",
     "validation",
 )
-METHOD_NAMES = ("pretrain", "train", "rotate", "finetune", "finetune_rotate")
+METHOD_NAMES = ("pretrain", "train", "rotate", "finetune", "finetune_rotate", "finetune_modules")
 # How modules combine into one agent (qdcli.agent.arbitrators); the first is the thesis's.
 ARBITRATORS = ("q_decomposition", "modular_q", "top_q", "monolithic")
 # ViZDoom's binary buttons (vizdoom.Button without the *_DELTA ones): the agent's
@@ -155,7 +155,7 @@ class Schedule:
 
 @dataclass(frozen=True)
 class MethodConfig:
-    name: str  # pretrain | train | rotate | finetune | finetune_rotate
+    name: str  # pretrain | train | rotate | finetune | finetune_rotate | finetune_modules
     maps: tuple[str, ...]  # one map, or the rotation sequence
     episodes_per_map: int  # rotation: episodes on a map before switching (0 = one map)
     steps: int
@@ -192,11 +192,16 @@ class ExperimentRun:
     method: str  # one of EXPERIMENT_METHODS
     seeds: int  # seeds 0..seeds-1
     steps: int | None  # learning steps (per module for pretrain); None: the method's
-    modules: tuple[str, ...]  # pretrain: the modules to pretrain (default all five)
-    from_run: str | None  # finetune, finetune_rotate: the grid's pretrain run (TOML `from`)
+    modules: tuple[str, ...]  # pretrain: the modules to pretrain (default all five);
+    # finetune_modules: the modules finetuned alone (the others play frozen in evaluation)
+    from_run: str | None  # finetune*: the grid's pretrain run (TOML `from`)
     weights: str | None  # evaluate: the grid's training run whose weights are evaluated
-    map: str | None  # evaluate: default evaluation.map
-    episodes: int | None  # evaluate: default evaluation.pretrained_only_episodes
+    map: str | None  # evaluate: default evaluation.map; finetune_modules: its training map
+    episodes: int | None  # evaluate: per seed; default evaluation.pretrained_only_episodes
+    # split over the seeds
+    # TOML `set`: config changes of this run alone, dotted key -> value (a nested table is
+    # read as its dotted keys, merged like a `base` file); validated like the file.
+    settings: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -516,7 +521,10 @@ def _evaluation(t: _Table, map_names: tuple[str, ...]) -> EvalConfig:
 
 
 EXPERIMENT_METHODS = (*METHOD_NAMES, "evaluate")
-FINETUNE_METHODS = ("finetune", "finetune_rotate")
+FINETUNE_METHODS = ("finetune", "finetune_rotate", "finetune_modules")
+# Not settable per run: the grid itself, provenance, and what a run's own keys say.
+_UNSETTABLE = {"experiment": "the grid is not a run's setting", "meta": "provenance, not config",
+               "seeds": "use the run's own `seeds` key"}  # fmt: skip
 _RUN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 
@@ -527,15 +535,43 @@ def _run_name(t: _Table, name: str, what: str) -> str:
     return value
 
 
+def _settings_origin(t: _Table, run_name: str) -> str:
+    """What a run's `set` errors start with: the file, the run and `set`."""
+    return f"{t.origin}: {t.path} ({run_name}) set"
+
+
+def _settings(t: _Table, run_name: str) -> dict[str, Any]:
+    """A run's `set` table as dotted keys. A nested table stands for its dotted keys
+    (`{ agent = { gamma = 0.95 } }` = `{ "agent.gamma" = 0.95 }`), as a `base` merge reads it."""
+    out: dict[str, Any] = {}
+
+    def walk(prefix: str, value: Any) -> None:
+        if isinstance(value, dict) and value:
+            for k, v in value.items():
+                walk(f"{prefix}.{k}" if prefix else k, v)
+        else:
+            out[prefix] = value
+
+    walk("", t.table("set").data)
+    for key in out:
+        top = key.split(".")[0]
+        if top in _UNSETTABLE:
+            where = _settings_origin(t, run_name)
+            raise QdError(f"{where}: {key}: cannot be set per run ({_UNSETTABLE[top]})")
+    return out
+
+
 def _experiment_run(t: _Table, seeds: int, map_names: tuple[str, ...]) -> ExperimentRun:
-    t.only("name", "method", "seeds", "steps", "modules", "from", "weights", "map", "episodes")
+    t.only(
+        "name", "method", "seeds", "steps", "modules", "from", "weights", "map", "episodes", "set"
+    )
     method = t.string("method", choices=EXPERIMENT_METHODS, what="method")
     allowed = {
         "steps": method != "evaluate",
-        "modules": method == "pretrain",
+        "modules": method in ("pretrain", "finetune_modules"),
         "from": method in FINETUNE_METHODS,
         "weights": method == "evaluate",
-        "map": method == "evaluate",
+        "map": method in ("evaluate", "finetune_modules"),
         "episodes": method == "evaluate",
     }
     for key, ok in allowed.items():
@@ -543,10 +579,13 @@ def _experiment_run(t: _Table, seeds: int, map_names: tuple[str, ...]) -> Experi
             t.fail(key, f"does not apply to method {method!r}")
     if method in FINETUNE_METHODS and "from" not in t.data:
         t.fail("from", f"missing: a {method} run starts from the grid's pretrain run")
+    if method == "finetune_modules" and "modules" not in t.data:
+        t.fail("modules", "missing: a finetune_modules run names the modules it finetunes alone")
     if method == "evaluate" and "weights" not in t.data:
         t.fail("weights", "missing: an evaluate run names the grid run whose weights it plays")
+    name = _run_name(t, "name", "folder name")
     return ExperimentRun(
-        name=_run_name(t, "name", "folder name"),
+        name=name,
         method=method,
         seeds=t.integer("seeds", lo=1, default=seeds),
         steps=t.integer("steps", lo=0) if "steps" in t.data else None,
@@ -557,6 +596,7 @@ def _experiment_run(t: _Table, seeds: int, map_names: tuple[str, ...]) -> Experi
         weights=t.string("weights") if "weights" in t.data else None,
         map=t.string("map", choices=map_names, what="map") if "map" in t.data else None,
         episodes=t.integer("episodes", lo=1) if "episodes" in t.data else None,
+        settings=_settings(t, name) if "set" in t.data else {},
     )
 
 
@@ -640,7 +680,7 @@ def config_from_dict(data: dict[str, Any], origin: str, source: str | None = Non
     methods_t.only(*METHOD_NAMES)
     methods = {m: _method(methods_t.table(m), m, map_names) for m in METHOD_NAMES}
 
-    return Config(
+    cfg = Config(
         source=origin if source is None else source,
         seeds=seeds,
         checkpoint_every=checkpoint_every,
@@ -651,10 +691,15 @@ def config_from_dict(data: dict[str, Any], origin: str, source: str | None = Non
         pretrain_maps=pretrain_maps,
         methods=methods,
         evaluation=_evaluation(top.table("evaluation"), map_names),
-        experiment=_experiment(top.table("experiment"), seeds, map_names)
-        if "experiment" in data
-        else None,
     )
+    if "experiment" not in data:
+        return cfg
+    experiment = _experiment(top.table("experiment"), seeds, map_names)
+    for i, run in enumerate(experiment.runs):
+        if run.settings:  # each run's changes, validated like the file itself
+            where = _settings_origin(_Table(origin, f"experiment.runs[{i}]", {}), run.name)
+            override(cfg, run.settings, origin=where)
+    return replace(cfg, experiment=experiment)
 
 
 # --------------------------------------------------------------------------- files
@@ -871,23 +916,23 @@ def _plain(value: object) -> object:
     return value
 
 
-def override(cfg: Config, changes: dict[str, object]) -> Config:
+def override(cfg: Config, changes: dict[str, object], *, origin: str = "overrides") -> Config:
     """A new, validated Config with dotted keys replaced, e.g. {"methods.train.steps": 1000}.
 
     Changing `methods.<m>.steps` rescales that method's alpha and epsilon windows by the
     same factor (unless the same call sets them), so a `--steps` run at a tiny scale
-    anneals like the full one. Errors read `overrides: <dotted.key>: <problem>`.
+    anneals like the full one. Errors read `<origin>: <dotted.key>: <problem>`.
     """
     data = config_to_dict(cfg)
     for key, value in changes.items():
         parts = key.split(".")
         if not all(parts):
-            raise QdError(f"overrides: {key!r}: not a dotted key such as methods.train.steps")
+            raise QdError(f"{origin}: {key!r}: not a dotted key such as methods.train.steps")
         node = data
         for depth, part in enumerate(parts[:-1]):
             node = node.setdefault(part, {})  # a new table for a typo: reported as unknown
             if not isinstance(node, dict):
-                raise QdError(f"overrides: {'.'.join(parts[: depth + 1])}: is a value, not a table")
+                raise QdError(f"{origin}: {'.'.join(parts[: depth + 1])}: is a value, not a table")
         node[parts[-1]] = _plain(value)
 
     for name, method in cfg.methods.items():
@@ -900,7 +945,7 @@ def override(cfg: Config, changes: dict[str, object]) -> Config:
             old = getattr(method, sched).steps
             table = data["methods"][name][sched]
             table["steps"] = round(old * new_steps / method.steps) if method.steps else new_steps
-    new = config_from_dict(data, origin="overrides", source=cfg.source)
+    new = config_from_dict(data, origin=origin, source=cfg.source)
     if new.experiment is None and cfg.experiment is not None:
         new = replace(new, experiment=cfg.experiment)  # the grid is not in config_to_dict
     return new

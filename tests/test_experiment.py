@@ -80,7 +80,7 @@ PRETRAIN = '[[experiment.runs]]\nname = "pre"\nmethod = "pretrain"\n'
         (
             '[[experiment.runs]]\nname = "x"\nmethod = "finetuning"\n',
             "experiment.runs[0].method: unknown method 'finetuning' (known: pretrain, train, "
-            "rotate, finetune, finetune_rotate, evaluate)",
+            "rotate, finetune, finetune_rotate, finetune_modules, evaluate)",
         ),
         (
             '[[experiment.runs]]\nname = "ft"\nmethod = "finetune"\n',
@@ -114,6 +114,45 @@ PRETRAIN = '[[experiment.runs]]\nname = "pre"\nmethod = "pretrain"\n'
             "experiment.runs[1].seeds: 3 seeds, but 'pre' has only 2",
         ),
         ("runs = []\n", "experiment.runs: must list at least one run"),
+        # A run's `set`: every key and value checked as the file's own would be.
+        (
+            PRETRAIN + '[[experiment.runs]]\nname = "t"\nmethod = "train"\n'
+            'set = { "agent.gama" = 0.9 }\n',
+            "experiment.runs[1] (t) set: agent.gama: unknown key (did you mean 'gamma'?)",
+        ),
+        (
+            PRETRAIN + '[[experiment.runs]]\nname = "t"\nmethod = "train"\n'
+            'set = { "agent.gamma" = 2.0 }\n',
+            "experiment.runs[1] (t) set: agent.gamma: must be <= 1, got 2",
+        ),
+        (
+            PRETRAIN + '[[experiment.runs]]\nname = "t"\nmethod = "train"\n'
+            'set = { agent = { normalize_alpha = "no" } }\n',
+            "experiment.runs[1] (t) set: agent.normalize_alpha: must be true or false, got 'no'",
+        ),
+        (
+            PRETRAIN + '[[experiment.runs]]\nname = "t"\nmethod = "train"\n'
+            'set = { "evaluation.epsilon.start" = 0.1 }\n',
+            "experiment.runs[1] (t) set: evaluation.epsilon: is a value, not a table",
+        ),
+        (
+            PRETRAIN + '[[experiment.runs]]\nname = "t"\nmethod = "train"\nset = { seeds = 3 }\n',
+            "experiment.runs[1] (t) set: seeds: cannot be set per run (use the run's own `seeds`",
+        ),
+        (
+            PRETRAIN + '[[experiment.runs]]\nname = "t"\nmethod = "train"\nset = 0.5\n',
+            "experiment.runs[1].set: must be a table, got 0.5",
+        ),
+        (
+            PRETRAIN + '[[experiment.runs]]\nname = "f"\nmethod = "finetune_modules"\n'
+            'from = "pre"\nmap = "shooting_practice"\n',
+            "experiment.runs[1].modules: missing: a finetune_modules run names the modules",
+        ),
+        (
+            PRETRAIN + '[[experiment.runs]]\nname = "f"\nmethod = "finetune_modules"\n'
+            'from = "pre"\nmodules = ["shooting"]\nmap = "shooting"\n',
+            "experiment.runs[1].map: unknown map 'shooting'",
+        ),
     ],
 )
 def test_a_bad_grid_is_one_error_line(tmp_path, runs, message):
@@ -124,6 +163,29 @@ def test_a_bad_grid_is_one_error_line(tmp_path, runs, message):
     assert "\n" not in str(err.value)
     code, out = qd("experiment", "status", path, "--results", tmp_path)
     assert code == 2 and out.strip() == f"qd: error: {err.value}"
+
+
+def test_a_runs_set_changes_only_that_run_and_names_it_in_run_toml(tmp_path):
+    path = _grid_file(
+        tmp_path,
+        PRETRAIN + '[[experiment.runs]]\nname = "ft"\nmethod = "finetune"\nfrom = "pre"\n'
+        '[[experiment.runs]]\nname = "ft_eps"\nmethod = "finetune"\nfrom = "pre"\n'
+        'set = { "evaluation.epsilon" = 0.05, "agent.normalize_alpha" = false }\n'
+        '[[experiment.runs]]\nname = "sh"\nmethod = "finetune_modules"\nfrom = "pre"\n'
+        'modules = ["shooting"]\nmap = "health_gathering"\n'
+        'set = { "methods.finetune_modules.epsilon" = { start = 0.2, end = 0.2 } }\n',
+    )
+    grid = plan_grid(path, tmp_path, Overrides(steps=100))
+    runs = {r.name: r for r in grid.runs}
+    assert runs["ft"].config.evaluation.epsilon == 0.0
+    assert runs["ft"].config.agent.normalize_alpha is True
+    assert runs["ft_eps"].config.evaluation.epsilon == 0.05
+    assert runs["ft_eps"].config.agent.normalize_alpha is False
+    assert runs["ft_eps"].config.methods == runs["ft"].config.methods  # nothing else changed
+    sh = runs["sh"].config.methods["finetune_modules"]
+    assert sh.maps == ("health_gathering",) and sh.steps == 100
+    # The set schedule, then the command line's --steps rescales its window (100 of 100).
+    assert (sh.epsilon.start, sh.epsilon.end, sh.epsilon.steps) == (0.2, 0.2, 100)
 
 
 def test_a_config_without_a_grid_is_refused(tmp_path):

@@ -41,6 +41,7 @@ from qdcli.analysis.run_data import (
     pretrain_offset,
     read_episodes,
     read_evals,
+    run_label,
 )
 from qdcli.config import MODULE_NAMES
 from qdcli.errors import QdError
@@ -287,6 +288,15 @@ def pretrain_figure(run: Run, episodes: pd.DataFrame, options: Options) -> Drawn
     return Drawn(f"{run.name}-pretrain", fig, pd.concat(frames, ignore_index=True))
 
 
+def _curve_label(run: Run) -> str:
+    """A curve's legend: the run's label (with what its `set` changes), else its name
+    and method."""
+    label = run_label(run)
+    if label == run.name and run.name != run.method:
+        return f"{run.name} ({run.method})"
+    return label
+
+
 def _check_comparable(runs: Sequence[Run], evals: dict[str, pd.DataFrame]) -> str:
     """All compared runs must be evaluated on the same map(s); returns their names."""
     first, first_maps = None, None
@@ -325,7 +335,7 @@ def validation_figures(
             offset, note = pretrain_offset(run)
             notes += [note] if note else []
         frame = eval_curve_frame(evals[run.name], options, offset)
-        label = f"{run.name} ({run.method})" if run.name != run.method else run.name
+        label = _curve_label(run)
         plots.curve(
             mean_ax,
             frame["step"].to_numpy(),
@@ -381,18 +391,23 @@ def figures_for_runs(run_dirs: Sequence[Path], options: Options) -> tuple[list[D
         seen[run.name] = run.path
     drawn: list[Drawn] = []
     compared, evals = [], {}
-    for run in runs:
-        if run.method == "pretrain":
-            drawn.append(pretrain_figure(run, read_episodes(run), options))
-            continue
-        if run.method != "evaluate":
-            drawn += training_figures(run, read_episodes(run), options)
-        evals[run.name] = read_evals(run)
-        compared.append(run)
     notes: list[str] = []
+    for run in runs:
+        episodes = read_episodes(run) if run.method != "evaluate" else None
+        if episodes is not None and episodes.empty:
+            # Every episode was cut by the step budget (a tiny run): no training curve.
+            notes.append(f"{run.name}: no complete training episode, no training figure")
+        elif run.method == "pretrain":
+            drawn.append(pretrain_figure(run, episodes, options))
+        elif episodes is not None:
+            drawn += training_figures(run, episodes, options)
+        if run.method != "pretrain":
+            evals[run.name] = read_evals(run)
+            compared.append(run)
     if compared:
-        more, notes = validation_figures(compared, evals, options)
+        more, more_notes = validation_figures(compared, evals, options)
         drawn += more
+        notes += more_notes
     return drawn, notes
 
 

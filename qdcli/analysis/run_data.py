@@ -18,7 +18,7 @@ from qdcli.run.plan import read_run_toml
 
 ROTATION_METHODS = ("rotate", "finetune_rotate")
 
-FINETUNE_METHODS = ("finetune", "finetune_rotate")
+FINETUNE_METHODS = ("finetune", "finetune_rotate", "finetune_modules")
 
 _EPISODE_COLUMNS = ["seed", "phase", "map", "step_end", "score", "end_reason"]
 
@@ -32,6 +32,28 @@ class Run:
     method: str
     meta: dict  # run.toml's [run] table
     config: dict  # run.toml's [config] table (the resolved config)
+
+
+def _setting_text(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float) and value.is_integer():
+        return str(int(value))
+    if isinstance(value, list):
+        return "[" + ", ".join(_setting_text(v) for v in value) + "]"
+    return str(value)
+
+
+def run_label(run: Run) -> str:
+    """How figures and tables name a run: its name, or for a grid run with `set` changes
+    its method and what it changes, e.g. "finetune (evaluation.epsilon=0.05)" (a key
+    of the run's own method drops the `methods.<method>.` prefix)."""
+    settings = run.meta.get("set") or {}
+    if not settings:
+        return run.name
+    own = f"methods.{run.method}."
+    changes = ", ".join(f"{k.removeprefix(own)}={_setting_text(v)}" for k, v in settings.items())
+    return f"{run.method} ({changes})"
 
 
 def load_run(path: Path) -> Run:

@@ -30,7 +30,7 @@ from rich.table import Table
 from rich.text import Text
 
 from qdcli.analysis import stats
-from qdcli.analysis.run_data import load_run
+from qdcli.analysis.run_data import load_run, run_label
 from qdcli.config import MODULE_NAMES
 from qdcli.errors import QdError
 from qdcli.run.logs import EPISODES, EVALS, read_run
@@ -75,6 +75,7 @@ def _row(run, phase, evals, episodes, ci, n_boot, seed) -> dict:
     q, qlo, qhi = stats.iqm_ci(x, n_boot=n_boot, rng=np.random.default_rng(seed))
     row = {
         "run": run.name,
+        "label": run_label(run),
         "method": run.method,
         "arbitrator": run.config.get("agent", {}).get("arbitrator", "q_decomposition"),
         "phase": phase,
@@ -156,8 +157,10 @@ def _ranked(table: pd.DataFrame, labels: list[str], pairs: pd.DataFrame) -> pd.D
     return table
 
 
-def _label(row: dict) -> str:
-    return row["run"] if row["phase"] == row["method"] else f"{row['run']} [{row['phase']}]"
+def _label(row) -> str:
+    """A row's name in tables: the run's label, and a pretrain row's module."""
+    name = row["label"]
+    return name if row["phase"] == row["method"] else f"{name} [{row['phase']}]"
 
 
 # ------------------------------------------------------------------------- rendering
@@ -180,7 +183,7 @@ def display_rows(rows: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
               "episodes", "arbitrator", "P(> others)", "rank"]  # fmt: skip
     cells = []
     for _, r in rows.iterrows():
-        label = r["run"] if r["phase"] == r["method"] else f"{r['run']} [{r['phase']}]"
+        label = _label(r)
         cells.append(
             [
                 label,

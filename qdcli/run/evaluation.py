@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from qdcli.agent.modules import build_modules
+from qdcli.agent.modules import Module, build_modules
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.agent.weights import load_init_weights, load_weights
-from qdcli.config import MODULE_NAMES, DistanceGrid
+from qdcli.config import MODULE_NAMES, Config, DistanceGrid
 from qdcli.errors import QdError
 from qdcli.run.episode import play_episode
 from qdcli.run.logs import EVALS, log_path, write_log
@@ -32,18 +32,7 @@ def run_evaluation(task: EvalTask, progress: ProgressFn | None = None) -> None:
     bias = cfg.methods["finetune"].bias
     file_modules = tuple(m for m in MODULE_NAMES if m in load_weights(task.weights).modules)
     modules = build_modules(cfg.modules, file_modules, cfg.game.fov, bias)
-    agent = QDecompositionAgent(
-        [m.name for m in modules],
-        [m.n_features for m in modules],
-        len(cfg.game.actions),
-        gamma=cfg.agent.gamma,
-        init_weight=cfg.agent.init_weight,
-        bias_index=[m.layout.bias_index for m in modules],
-        rng=np.random.default_rng([task.seed, 0xE7A1]),
-        arbitrator=cfg.agent.arbitrator,
-    )
-    for m, w in zip(modules, load_init_weights(task.weights, cfg, modules), strict=True):
-        agent.set_weights(m.name, w)
+    agent = frozen_agent(cfg, modules, load_init_weights(task.weights, cfg, modules), task.seed)
     rng = np.random.default_rng([task.seed, 0, 0, 0xE7A1])
     attack = cfg.game.actions.index("ATTACK")
     rays = cfg.modules["exploration"].grid
@@ -98,6 +87,25 @@ def run_evaluation(task: EvalTask, progress: ProgressFn | None = None) -> None:
             done=True,
         )
     )
+
+
+def frozen_agent(
+    cfg: Config, modules: list[Module], weights: list[np.ndarray], seed: int
+) -> QDecompositionAgent:
+    """An agent of `modules` holding `weights` (in the modules' layouts), for frozen play."""
+    agent = QDecompositionAgent(
+        [m.name for m in modules],
+        [m.n_features for m in modules],
+        len(cfg.game.actions),
+        gamma=cfg.agent.gamma,
+        init_weight=cfg.agent.init_weight,
+        bias_index=[m.layout.bias_index for m in modules],
+        rng=np.random.default_rng([seed, 0xE7A1]),
+        arbitrator=cfg.agent.arbitrator,
+    )
+    for m, w in zip(modules, weights, strict=True):
+        agent.set_weights(m.name, w)
+    return agent
 
 
 def check_eval_task(task: EvalTask) -> None:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from qdcli.config import Config, ExperimentConfig, ExperimentRun, load_config, override
@@ -25,6 +25,7 @@ from qdcli.run.logs import EVALS, log_path, seed_dir
 from qdcli.run.plan import (
     RunPlan,
     budget_overrides,
+    episodes_per_seed,
     method_phases,
     plan_training,
     read_run_toml,
@@ -127,6 +128,17 @@ def _order(runs: list[ExperimentRun]) -> list[ExperimentRun]:
     return sorted(runs, key=depth)
 
 
+def _with_settings(cfg: Config, spec: ExperimentRun) -> Config:
+    """The file's config with the run's own changes: its `set` table, and the training
+    map of a finetune_modules run. Applied before the command line's budget options."""
+    changes = dict(spec.settings)
+    if spec.method == "finetune_modules" and spec.map is not None:
+        changes["methods.finetune_modules.maps"] = [spec.map]
+    if not changes:
+        return cfg
+    return override(cfg, changes, origin=f"{cfg.source}: run {spec.name!r} set")
+
+
 def plan_grid(path: Path, results: Path, overrides: Overrides = Overrides()) -> Grid:
     """The grid of `path` (a config with an [experiment] section) as runs to do."""
     cfg = load_grid_config(path)
@@ -155,10 +167,14 @@ def plan_grid(path: Path, results: Path, overrides: Overrides = Overrides()) -> 
             eval_episodes=o.eval_episodes,
             checkpoint_every=o.checkpoint_every,
         )
-        run_cfg = override(cfg, changes)
+        run_cfg = override(_with_settings(cfg, spec), changes)
         ev = run_cfg.evaluation
         if spec.method == "evaluate":
-            episodes = o.episodes or spec.episodes or ev.pretrained_only_episodes
+            episodes = (
+                o.episodes
+                or spec.episodes
+                or episodes_per_seed(ev.pretrained_only_episodes, n_seeds)
+            )
             runs.append(
                 GridRun(
                     spec,
@@ -257,9 +273,10 @@ def run_plan(grid: Grid, run: GridRun) -> RunPlan:
     by_name = {r.name: r for r in grid.runs}
     dep = by_name[run.depends_on].run_dir if run.depends_on else None
     if run.method != "evaluate":
-        return plan_training(
+        plan = plan_training(
             run.config, run.method, run.run_dir, run.seeds, modules=run.spec.modules, from_run=dep
         )
+        return _record_settings(plan, run)
     assert dep is not None and run.map is not None and run.episodes is not None
     cfg = run.config
     tasks = []
@@ -286,7 +303,15 @@ def run_plan(grid: Grid, run: GridRun) -> RunPlan:
         "epsilon": cfg.evaluation.epsilon,
         "seeds": list(run.seeds),
     }
-    return RunPlan(run.run_dir, "evaluate", tuple(tasks), meta)  # type: ignore[arg-type]
+    plan = RunPlan(run.run_dir, "evaluate", tuple(tasks), meta)  # type: ignore[arg-type]
+    return _record_settings(plan, run)
+
+
+def _record_settings(plan: RunPlan, run: GridRun) -> RunPlan:
+    """run.toml's [run] table names the run's `set` changes, which label it in figures."""
+    if not run.spec.settings:
+        return plan
+    return replace(plan, meta={**plan.meta, "set": dict(run.spec.settings)})
 
 
 def check_grid(statuses: list[RunStatus], resume: bool) -> None:

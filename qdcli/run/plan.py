@@ -7,6 +7,7 @@ existing run unless asked to resume it with the same configuration.
 
 from __future__ import annotations
 
+import math
 import platform
 import shlex
 import subprocess
@@ -71,6 +72,12 @@ def budget_overrides(
     return changes
 
 
+def episodes_per_seed(total: int, seeds: int) -> int:
+    """Episodes per seed for `total` evaluation episodes drawn across `seeds` seeds (the
+    thesis's 1200-episode pretrained-only evaluation); rounded up, so at least `total`."""
+    return max(1, math.ceil(total / max(1, seeds)))
+
+
 def default_run_name(method: str, suffix: str = "") -> str:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     return f"{method}{'-' + suffix if suffix else ''}-{stamp}"
@@ -101,6 +108,27 @@ def method_phases(
                 eval_map=cfg.pretrain_maps[mod],
             )
             for mod in modules
+        )
+    if method == "finetune_modules":
+        # Some modules alone on the method's map, from pretrained weights; evaluated as
+        # the combined agent, the other modules frozen at their pretrained weights and
+        # every module laid out as finetune's combined agent is (thesis 8.2, Figure 17).
+        trained = tuple(x for x in MODULE_NAMES if x in modules)
+        return (
+            Phase(
+                name=method,
+                modules=trained,
+                maps=m.maps,
+                episodes_per_map=m.episodes_per_map,
+                steps=m.steps,
+                alpha=m.alpha,
+                epsilon=m.epsilon,
+                bias=m.bias,
+                eval_map=cfg.evaluation.map,
+                init_weights=init_weights,
+                frozen=tuple(x for x in MODULE_NAMES if x not in trained),
+                eval_bias=cfg.methods["finetune"].bias,
+            ),
         )
     return (
         Phase(

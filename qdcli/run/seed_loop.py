@@ -20,13 +20,19 @@ import numpy as np
 from qdcli.agent import schedules
 from qdcli.agent.modules import NO_EVENTS, Module, build_modules, features_of, step_events
 from qdcli.agent.qdecomposition import QDecompositionAgent
-from qdcli.agent.weights import ModuleWeights, load_init_weights, module_fingerprint
+from qdcli.agent.weights import (
+    ModuleWeights,
+    load_init_weights,
+    load_weights,
+    module_fingerprint,
+    transfer_weights,
+)
 from qdcli.agent.weights import save_weights as write_weights_file
 from qdcli.config import MODULE_NAMES, DistanceGrid
 from qdcli.errors import EngineCrash, QdError
 from qdcli.run.checkpoint import load_checkpoint, save_checkpoint
 from qdcli.run.episode import EpisodeTally, explorer_module, play_episode
-from qdcli.run.evaluation import run_evaluation
+from qdcli.run.evaluation import frozen_agent, run_evaluation
 from qdcli.run.logs import EPISODES, EVALS, log_path, read_log, seed_dir, write_log
 from qdcli.run.progress import Progress, ProgressFn
 from qdcli.run.tasks import EvalTask, Phase, SeedTask, map_for_episode, total_steps
@@ -312,14 +318,14 @@ class _Seed:
         engine seeds depend only on (seed, episode index): every evaluation point plays
         the same episodes, so curves compare like with like. Its own module instances,
         since an evaluation may run in the middle of a training episode."""
-        modules = build_modules(self.cfg.modules, phase.modules, self.cfg.game.fov, phase.bias)
+        modules, player = self._evaluated_agent(phase, agent)
         rng = np.random.default_rng([self.task.seed, st.phase_index, st.eval_index, 0xE7A1])
         scores = []
         for i in range(self.task.eval_episodes):
             result = play_episode(
                 self.session(phase.eval_map),
                 modules,
-                agent,
+                player,
                 self.attack,
                 seed=episode_seed(self.task.seed, "eval", i),
                 epsilon=self.task.eval_epsilon,
@@ -341,7 +347,39 @@ class _Seed:
         st.eval_index += 1
         self._report(st, phase=phase, last_eval=float(np.mean(scores)) if scores else None)
 
+    def _evaluated_agent(
+        self, phase: Phase, agent: QDecompositionAgent
+    ) -> tuple[list[Module], QDecompositionAgent]:
+        """The agent an evaluation plays: the training agent itself, or for a phase with
+        frozen modules the combined agent of the trained modules' current weights and
+        the frozen modules' init weights, all laid out with the phase's eval_bias."""
+        fov = self.cfg.game.fov
+        if not phase.frozen:
+            return build_modules(self.cfg.modules, phase.modules, fov, phase.bias), agent
+        assert phase.init_weights is not None
+        names = tuple(m for m in MODULE_NAMES if m in phase.modules or m in phase.frozen)
+        bias = phase.bias if phase.eval_bias is None else phase.eval_bias
+        modules = build_modules(self.cfg.modules, names, fov, bias)
+        frozen = [m for m in modules if m.name in phase.frozen]
+        weights = dict(
+            zip(
+                phase.frozen,
+                load_init_weights(phase.init_weights, self.cfg, frozen),
+                strict=True,
+            )
+        )
+        trained = build_modules(self.cfg.modules, phase.modules, fov, phase.bias)
+        for t, m in zip(trained, [m for m in modules if m.name in phase.modules], strict=True):
+            weights[m.name] = transfer_weights(
+                agent.weights[t.name], t.layout.bias_index, m.n_features, m.layout.bias_index
+            )
+        return modules, frozen_agent(
+            self.cfg, modules, [weights[m.name] for m in modules], self.task.seed
+        )
+
     def _write_weights(self, st: _SeedState) -> None:
+        """weights.npz: every trained module's final weights, and the frozen modules'
+        exactly as their init file holds them (so the file is the evaluated agent)."""
         actions = self.cfg.game.actions
         entries = []
         for name in MODULE_NAMES:
@@ -355,6 +393,10 @@ class _Seed:
                         module_fingerprint(actions, self.cfg.modules[name]),
                     )
                 )
+                continue
+            source = next((p.init_weights for p in self.task.phases if name in p.frozen), None)
+            if source is not None:
+                entries.append(load_weights(source).modules[name])
         # A monolithic agent over several modules learned one joint Q (weights.py).
         joint = self.cfg.agent.arbitrator == "monolithic" and any(
             len(p.modules) > 1 for p in self.task.phases

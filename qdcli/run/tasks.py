@@ -29,6 +29,10 @@ class Phase:
     bias: bool
     eval_map: str
     init_weights: Path | None = None  # start from these (finetune); None: init_weight
+    # finetune_modules: modules that only play in evaluation, with their init_weights,
+    # beside the trained ones (the combined agent), each laid out with `eval_bias`.
+    frozen: tuple[str, ...] = ()
+    eval_bias: bool | None = None  # None: the phase's bias
 
 
 @dataclass(frozen=True)
