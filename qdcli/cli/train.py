@@ -22,6 +22,7 @@ from qdcli.run.plan import (
     budget_overrides,
     custom_map,
     default_run_name,
+    episodes_per_seed,
     finished_seeds,
     plan_training,
     prepare_run_dir,
@@ -275,7 +276,9 @@ def evaluate(
     episodes: Annotated[
         int | None,
         typer.Option(
-            "--episodes", help="Episodes per seed (default: the config's pretrained-only count)."
+            "--episodes",
+            help="Episodes per seed (default: the config's pretrained-only episodes, "
+            "in total across the seeds).",
         ),
     ] = None,
     epsilon: Annotated[
@@ -309,9 +312,8 @@ def evaluate(
         raise QdError(
             f"--map: unknown map {map_name!r} (known: {', '.join(MAP_NAMES)}, or a .wad path)"
         )
-    n = cfg.evaluation.pretrained_only_episodes if episodes is None else episodes
-    if n < 1:
-        raise QdError(f"--episodes: must be >= 1, got {n}")
+    if episodes is not None and episodes < 1:
+        raise QdError(f"--episodes: must be >= 1, got {episodes}")
     eps = cfg.evaluation.epsilon if epsilon is None else epsilon
     if not 0.0 <= eps <= 1.0:
         raise QdError(f"--epsilon: must be in [0, 1], got {eps}")
@@ -331,6 +333,9 @@ def evaluate(
         files = {s: weights for s in seeds_from(seeds, seed_list, 1)}
     else:
         raise QdError(f"--weights {weights}: no such run folder or weights file")
+    # Default: the config's pretrained-only episodes in total, split over the seeds.
+    total = cfg.evaluation.pretrained_only_episodes
+    n = episodes_per_seed(total, len(files)) if episodes is None else episodes
     run_dir = results / (name or default_run_name("evaluate", map_cfg.name))
     tasks = tuple(
         EvalTask(
