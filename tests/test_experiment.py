@@ -4,16 +4,19 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
+from qdcli.agent.weights import load_weights
 from qdcli.cli.app import app
 from qdcli.cli.experiment import register
-from qdcli.config import dump_config, load_config
+from qdcli.config import MODULE_NAMES, dump_config, load_config
 from qdcli.errors import QdError
 from qdcli.run.checkpoint import load_checkpoint, save_checkpoint
 from qdcli.run.grid import Overrides, grid_status, plan_grid
+from qdcli.run.plan import read_run_toml
 
 REPO = Path(__file__).resolve().parent.parent
 QUICK = REPO / "experiments" / "quick.toml"
@@ -315,3 +318,57 @@ def test_a_tiny_grid_runs_end_to_end_skips_and_resumes(tmp_path):
     # Other overrides than the runs on disk were made with: refused, nothing touched.
     code, out = qd("experiment", "run", path, "--results", results, "--steps", "300")
     assert code == 2 and "was made with a different config" in out
+
+
+EPSILON_STUDY = REPO / "experiments" / "epsilon_study.toml"
+
+
+@pytest.mark.engine
+def test_a_tiny_epsilon_study_draws_figure_17_and_freezes_the_other_modules(tmp_path):
+    results = tmp_path / "results"
+    code, out = qd(
+        "experiment", "run", EPSILON_STUDY, "--results", results, "--workers", "1",
+        "--seeds", "1", "--steps", "200", "--eval-every", "100", "--eval-episodes", "1",
+        "--episodes", "2",
+    )  # fmt: skip
+    assert code == 0, out
+    root = results / "epsilon_study"
+    figures = root / "figures"
+    assert (figures / "epsilon.png").is_file()
+    curves = pd.read_csv(figures / "epsilon.csv")
+    curves = curves[curves["kind"] == "curve"]
+    assert sorted(set(curves["label"])) == ["ε = 0.05", "ε = 0.10", "ε = 0.20"]
+    assert sorted(set(curves["train_step"])) == [0, 100, 200]
+    for name in ("shooting_eps0.05", "shooting_eps0.10", "shooting_eps0.20"):
+        assert (figures / f"weights-{name}-seed0-shooting.png").is_file()  # Figure 18(c)
+
+    run = root / "shooting_eps0.20"
+    assert read_run_toml(run)["run"]["set"] == {
+        "methods.finetune_modules.epsilon.start": 0.2,
+        "methods.finetune_modules.epsilon.end": 0.2,
+        "evaluation.every": 50_000,
+    }
+    # Shooting trains alone on shooting practice with its constant ε ...
+    eps = pd.read_parquet(run / "seed=0" / "episodes.parquet")
+    assert set(eps["map"]) == {"shooting_practice"} and (eps["epsilon"] == 0.2).all()
+    others = [m for m in MODULE_NAMES if m != "shooting"]
+    assert eps["reward_shooting"].notna().all()
+    assert eps[[f"reward_{m}" for m in others]].isna().all().all()
+    # ... while the others keep their pretrained weights, bit for bit (bias column too).
+    pre = load_weights(root / "pretrain" / "seed=0" / "weights.npz").modules
+    after = load_weights(run / "seed=0" / "weights.npz").modules
+    assert list(after) == list(MODULE_NAMES)
+    for m in MODULE_NAMES:
+        assert np.array_equal(after[m].weights, pre[m].weights) == (m in others), m
+        assert after[m].bias == pre[m].bias
+    # The evaluated agent is the combined one: before finetuning it is the pretrained-only
+    # agent, playing the same first validation episode step for step.
+    ev = pd.read_parquet(run / "seed=0" / "evals.parquet")
+    po = pd.read_parquet(root / "pretrained_only" / "seed=0" / "evals.parquet")
+    assert set(ev["map"]) == {"validation"} and len(po) == 2
+    cols = ["score", "kills", "steps", "end_reason"]
+    assert ev[ev["eval_index"] == 0][cols].iloc[0].tolist() == po[cols].iloc[0].tolist()
+    summary = pd.read_csv(root / "summary.csv")
+    assert "finetune_modules (epsilon.start=0.2, epsilon.end=0.2, evaluation.every=50000)" in set(
+        summary["label"]
+    )

@@ -229,6 +229,46 @@ def test_validation_offset_and_pretrained_line(tmp_path):
     assert tr_max.get_ydata()[-1] == pytest.approx(300.0)
 
 
+def test_figure_16_maximum_is_the_best_episode_unless_asked_for_the_best_seed(tmp_path):
+    # Two seeds, two evaluations of three episodes each, and a frozen agent's 2 x 4.
+    scores = {0: [[0, 10, 20], [30, 90, 0]], 1: [[5, 5, 5], [60, 60, 60]]}
+    seeds = {
+        s: (
+            episode_rows("tr", "train", s),
+            [
+                dict(eval_rows("tr", "train", s, [0.0])[0], eval_index=i, train_step=i * 1000,
+                     eval_episode=e, score=float(x))
+                for i, ep in enumerate(per) for e, x in enumerate(ep)
+            ],
+        )
+        for s, per in scores.items()
+    }  # fmt: skip
+    run = write_run(tmp_path, "tr", "train", seeds)
+    ref_rows = {
+        s: (None, [dict(eval_rows("po", "evaluate", s, [0.0])[0], eval_episode=e, score=float(x))
+                   for e, x in enumerate(xs)])
+        for s, xs in {0: [0, 0, 0, 400], 1: [100, 100, 100, 100]}.items()
+    }  # fmt: skip
+    ref = write_run(tmp_path, "po", "evaluate", ref_rows)
+
+    def max_line(options):
+        d = by_stem(curve_figures.figures_for_runs([run, ref], options)[0])["validation-max"]
+        ax = d.figure.axes[0]
+        curve = next(ln for ln in ax.get_lines() if ln.get_label().startswith("tr"))
+        level = next(ln for ln in ax.get_lines() if ln.get_label().startswith("pretrained"))
+        return list(curve.get_ydata()), level.get_ydata()[0], level.get_label(), d.data
+
+    ys, level, label, data = max_line(opts())
+    assert ys == [20.0, 90.0]  # the best single episode of either seed
+    assert level == 400.0 and label == "pretrained only (best episode across seeds)"
+    assert list(data[data["kind"] == "curve"]["max_episode"]) == [20.0, 90.0]
+    ys, level, label, _ = max_line(opts(maximum="seed"))
+    assert ys == [10.0, 60.0]  # seed 0's mean 10 beats seed 1's 5; then 60 beats 40
+    assert level == 100.0 and label == "pretrained only (best seed's mean)"
+    with pytest.raises(QdError, match="--max: expected one of episode, seed"):
+        opts(maximum="best")
+
+
 def test_finetune_without_pretrain_run_falls_back_with_a_note(tmp_path):
     ft = train_run(tmp_path, "ft", "finetune", meta={"from": str(tmp_path / "gone")})
     drawn, notes = curve_figures.figures_for_runs([ft], opts())

@@ -18,6 +18,11 @@ Which figures a run gives (method from its run.toml):
                          training step in one axes (Figs 15, 16); finetune runs shifted
                          right by their pretraining steps, evaluate runs (a frozen agent,
                          e.g. the pretrained one) as a horizontal reference line.
+                         validation-max: the best episode across seeds at each evaluation
+                         (Options.maximum "episode", the thesis's) or the best seed's mean.
+    finetune_modules     epsilon: their combined agents' evaluation scores vs finetuning
+                         steps, one curve per run named by its ε (Fig 17), beside the
+                         evaluate runs' levels; weights-<run>-seed<k>-<module> (Fig 18c).
 Weights files are drawn by `weight_figures` (Fig 18).
 """
 
@@ -31,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from qdcli.analysis import plots, stats
+from qdcli.analysis import plots, stats, weight_figures
 from qdcli.analysis.drawn import Drawn, PlotResult, write_drawn
 from qdcli.analysis.run_data import (
     FINETUNE_METHODS,
@@ -50,6 +55,10 @@ STEP_LABEL = "learning steps"
 
 CURVE_COLUMNS = ("step", "mean", "lo", "hi", "min", "max", "seeds")
 
+MAXIMA = ("episode", "seed")  # Options.maximum
+_MAX_COLUMN = {"episode": "max_episode", "seed": "max"}
+_MAX_WORDS = {"episode": "best episode across seeds", "seed": "best seed's mean"}
+
 
 @dataclass(frozen=True)
 class Options:
@@ -60,10 +69,16 @@ class Options:
     seed: int = 0  # random state of the bootstrap (a fresh generator per curve)
     n_boot: int = 2000
     confidence: float = 0.95
+    # Figure 16's maximum: "episode" = the best evaluation episode across seeds at each
+    # evaluation (the thesis's: more episodes, a higher maximum); "seed" = the best
+    # seed's mean score.
+    maximum: str = "episode"
 
     def __post_init__(self) -> None:
         if self.points < 1:
             raise QdError(f"--points: must be >= 1, got {self.points}")
+        if self.maximum not in MAXIMA:
+            raise QdError(f"--max: expected one of {', '.join(MAXIMA)}, got {self.maximum!r}")
         if self.ci not in stats.METHODS:
             raise QdError(f"--ci: expected one of {', '.join(stats.METHODS)}, got {self.ci!r}")
 
@@ -127,7 +142,8 @@ def eval_matrix(evals: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 def eval_curve_frame(evals: pd.DataFrame, options: Options, offset: float = 0.0) -> pd.DataFrame:
     """Validation curve (Figure 15/16 data): mean, CI and min/max across seeds of the
-    per-seed mean evaluation score at each evaluation; step = train_step + offset."""
+    per-seed mean evaluation score at each evaluation, and the best single episode
+    across seeds (max_episode); step = train_step + offset."""
     index, steps, _, matrix = eval_matrix(evals)
     mean, lo, hi = stats.mean_ci(
         matrix,
@@ -137,6 +153,7 @@ def eval_curve_frame(evals: pd.DataFrame, options: Options, offset: float = 0.0)
         rng=options.rng(),
     )
     mn, mx = stats.min_max(matrix)
+    best_episode = evals.groupby("eval_index")["score"].max().reindex(index)
     return pd.DataFrame(
         {
             "eval_index": index,
@@ -148,6 +165,7 @@ def eval_curve_frame(evals: pd.DataFrame, options: Options, offset: float = 0.0)
             "hi": hi,
             "min": mn,
             "max": mx,
+            "max_episode": best_episode.to_numpy(dtype=float),
             "seeds": np.sum(~np.isnan(matrix), axis=0),
         }
     )
@@ -156,7 +174,8 @@ def eval_curve_frame(evals: pd.DataFrame, options: Options, offset: float = 0.0)
 def reference_level(evals: pd.DataFrame, options: Options) -> dict[str, float]:
     """A frozen agent's level (the pretrained-only line): mean over seeds of each seed's
     mean score, with its CI across seeds; with a single seed the episodes are the unit.
-    Also the best seed's mean (`max`, Figure 16) and the counts."""
+    Also the best seed's mean (`max`) and the best episode (`max_episode`) for Figure
+    16, and the counts."""
     per_seed = evals.groupby("seed")["score"].mean().to_numpy(dtype=float)
     units = per_seed if per_seed.size >= 2 else evals["score"].to_numpy(dtype=float)
     mean, lo, hi = stats.mean_ci(
@@ -171,6 +190,7 @@ def reference_level(evals: pd.DataFrame, options: Options) -> dict[str, float]:
         "lo": float(lo[0]),
         "hi": float(hi[0]),
         "max": float(per_seed.max()),
+        "max_episode": float(evals["score"].max()),
         "seeds": int(per_seed.size),
         "episodes": int(len(evals)),
         "ci_unit": "seed" if per_seed.size >= 2 else "episode",
@@ -322,7 +342,8 @@ def validation_figures(
     Returns ([validation, validation-max] or [] when there is no curve, notes).
     """
     map_name = _check_comparable(runs, evals)
-    curves = [r for r in runs if r.method != "evaluate"]
+    # finetune_modules runs are drawn apart, against each other (epsilon_figure).
+    curves = [r for r in runs if r.method not in ("evaluate", "finetune_modules")]
     refs = [r for r in runs if r.method == "evaluate"]
     notes: list[str] = []
     if not curves:
@@ -345,29 +366,18 @@ def validation_figures(
             label=f"{label}, {_seeds(frame)} seeds",
             color=f"C{i % 10}",
         )
-        maxes[label] = (frame["step"].to_numpy(), frame["max"].to_numpy())
+        maxes[label] = (frame["step"].to_numpy(), frame[_MAX_COLUMN[options.maximum]].to_numpy())
         frames.append(_ident(run, frame, map=map_name, kind="curve"))
     plots.max_lines(max_ax, maxes, title=None)
-    for j, run in enumerate(refs):
-        level = reference_level(evals[run.name], options)
-        name = "pretrained only" if len(refs) == 1 else f"pretrained only ({run.name})"
-        color = "tab:purple" if j == 0 else f"C{(len(curves) + j) % 10}"
+    max_words = _MAX_WORDS[options.maximum]
+    for name, color, level, frame in _references(refs, evals, options, map_name, len(curves)):
+        _reference_band(mean_ax, name, color, level, options)
         plots.hline_band(
-            mean_ax,
-            level["mean"],
-            level["lo"],
-            level["hi"],
-            label=f"{name}, {options.band} ({level['seeds']} seeds, {level['episodes']} episodes)",
-            color=color,
+            max_ax, level[_MAX_COLUMN[options.maximum]], label=f"{name} ({max_words})", color=color
         )
-        plots.hline_band(max_ax, level["max"], label=f"{name} (best seed)", color=color)
-        ref = pd.DataFrame(
-            {c: [level[c]] for c in ("mean", "lo", "hi", "max", "seeds", "episodes", "ci_unit")}
-        )
-        ref.insert(0, "step", math.nan)
-        frames.append(_ident(run, ref, map=map_name, kind="reference"))
+        frames.append(frame)
     data = pd.concat(frames, ignore_index=True)
-    for ax, what in ((mean_ax, f"mean, {options.band} across seeds"), (max_ax, "best seed")):
+    for ax, what in ((mean_ax, f"mean, {options.band} across seeds"), (max_ax, max_words)):
         ax.set_title(f"Evaluation score on {map_name} ({what})", fontsize=plots.TITLE_SIZE)
         ax.set_xlabel(STEP_LABEL + " (finetuning shifted by its pretraining)", fontsize=10)
         ax.set_ylabel("mean evaluation score", fontsize=plots.LABEL_SIZE)
@@ -377,6 +387,100 @@ def validation_figures(
         Drawn("validation", mean_ax.figure, data),
         Drawn("validation-max", max_ax.figure, data),
     ], notes
+
+
+def _references(
+    refs: Sequence[Run], evals: dict[str, pd.DataFrame], options: Options, map_name: str, after: int
+) -> list[tuple[str, str, dict, pd.DataFrame]]:
+    """(legend name, colour, level, data rows) of each frozen-agent reference line;
+    `after`: how many curves use the first colours."""
+    out = []
+    for j, run in enumerate(refs):
+        level = reference_level(evals[run.name], options)
+        name = "pretrained only" if len(refs) == 1 else f"pretrained only ({run.name})"
+        color = "tab:purple" if j == 0 else f"C{(after + j) % 10}"
+        columns = ("mean", "lo", "hi", "max", "max_episode", "seeds", "episodes", "ci_unit")
+        ref = pd.DataFrame({c: [level[c]] for c in columns})
+        ref.insert(0, "step", math.nan)
+        out.append((name, color, level, _ident(run, ref, map=map_name, kind="reference")))
+    return out
+
+
+def _reference_band(ax, name: str, color: str, level: dict, options: Options) -> None:
+    plots.hline_band(
+        ax,
+        level["mean"],
+        level["lo"],
+        level["hi"],
+        label=f"{name}, {options.band} ({level['seeds']} seeds, {level['episodes']} episodes)",
+        color=color,
+    )
+
+
+def _epsilon_text(run: Run) -> str:
+    """A finetune_modules run's exploration: "ε = 0.05", or its schedule's two ends."""
+    eps = run.config.get("methods", {}).get("finetune_modules", {}).get("epsilon", {})
+    start, end = eps.get("start"), eps.get("end")
+    if start is None or end is None:
+        return run_label(run)
+    return f"ε = {end:.2f}" if start == end else f"ε {start:.2f} → {end:.2f}"
+
+
+def epsilon_figure(
+    runs: Sequence[Run], refs: Sequence[Run], evals: dict[str, pd.DataFrame], options: Options
+) -> Drawn:
+    """Figure 17: finetune_modules runs (modules finetuned alone), each its combined
+    agent's evaluation score (mean, CI across seeds) vs finetuning steps, one curve per
+    run named by its ε; frozen agents (pretrained only) as reference bands."""
+    map_name = _check_comparable([*runs, *refs], evals)
+    ax = plots.new_axes((8.0, 5.0))
+    frames = []
+    what = sorted(
+        {
+            (", ".join(r.meta.get("modules", [])) or "modules",
+             ", ".join(r.config.get("methods", {}).get("finetune_modules", {}).get("maps", [])))
+            for r in runs
+        }
+    )  # fmt: skip
+    for i, run in enumerate(runs):
+        frame = eval_curve_frame(evals[run.name], options)
+        label = _epsilon_text(run)
+        if len(what) > 1:
+            label += f" ({run.name})"
+        plots.curve(
+            ax,
+            frame["train_step"].to_numpy(),
+            frame["mean"].to_numpy(),
+            frame["lo"].to_numpy(),
+            frame["hi"].to_numpy(),
+            label=f"{label}, {_seeds(frame)} seeds",
+            color=f"C{i % 10}",
+        )
+        frames.append(_ident(run, frame, map=map_name, kind="curve", label=_epsilon_text(run)))
+    for name, color, level, frame in _references(refs, evals, options, map_name, len(runs)):
+        _reference_band(ax, name, color, level, options)
+        frames.append(frame)
+    alone = "; ".join(f"{mods} finetuned alone on {maps}" for mods, maps in what)
+    ax.set_title(
+        f"{alone}\nthe combined agent on {map_name} (mean, {options.band} across seeds)",
+        fontsize=plots.TITLE_SIZE,
+    )
+    ax.set_xlabel(f"{STEP_LABEL} of finetuning", fontsize=10)
+    ax.set_ylabel("mean evaluation score", fontsize=plots.LABEL_SIZE)
+    ax.legend(loc="best", frameon=False, fontsize=plots.LEGEND_SIZE)
+    return Drawn("epsilon", ax.figure, pd.concat(frames, ignore_index=True))
+
+
+def finetuned_weights_figures(run: Run) -> list[Drawn]:
+    """Figure 18(c): the finetuned modules' weights of a finetune_modules run, from its
+    first finished seed."""
+    files = sorted(run.path.glob("seed=*/weights.npz"), key=lambda p: int(p.parent.name[5:]))
+    if not files:
+        return []
+    out = []
+    for module in run.meta.get("modules", []):
+        out += weight_figures.weights_figures(files[0], module=module)
+    return out
 
 
 def figures_for_runs(run_dirs: Sequence[Path], options: Options) -> tuple[list[Drawn], list[str]]:
@@ -408,6 +512,12 @@ def figures_for_runs(run_dirs: Sequence[Path], options: Options) -> tuple[list[D
         more, more_notes = validation_figures(compared, evals, options)
         drawn += more
         notes += more_notes
+    alone = [r for r in compared if r.method == "finetune_modules"]
+    if alone:
+        refs = [r for r in compared if r.method == "evaluate"]
+        drawn.append(epsilon_figure(alone, refs, evals, options))
+        for run in alone:
+            drawn += finetuned_weights_figures(run)
     return drawn, notes
 
 

@@ -29,6 +29,14 @@ def plot(
         str, typer.Option("--ci", help="Confidence interval across seeds: bootstrap or t.")
     ] = "bootstrap",
     seed: Annotated[int, typer.Option("--seed", help="Random state of the bootstrap.")] = 0,
+    maximum: Annotated[
+        str,
+        typer.Option(
+            "--max",
+            help="Figure 16's maximum: episode (the best episode across seeds, the "
+            "thesis's) or seed (the best seed's mean).",
+        ),
+    ] = "episode",
     weights: Annotated[
         Path | None,
         typer.Option("--weights", help="Draw a weights file's module weights (Figure 18)."),
@@ -59,7 +67,7 @@ def plot(
             weight_figures.plot_weights(weights, out, fmts, module=module, config=config)
         )
     if runs or weights is None:
-        options = curve_figures.Options(points=points, ci=ci, seed=seed)
+        options = curve_figures.Options(points=points, ci=ci, seed=seed, maximum=maximum)
         results.append(curve_figures.plot_runs(runs or [], out, fmts, options))
     for res in results:
         for note in res.notes:
