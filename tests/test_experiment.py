@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,7 @@ from qdcli.cli.app import app
 from qdcli.cli.experiment import register
 from qdcli.config import MODULE_NAMES, dump_config, load_config
 from qdcli.errors import QdError
-from qdcli.run.checkpoint import load_checkpoint, save_checkpoint
+from qdcli.run.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
 from qdcli.run.grid import Overrides, grid_status, plan_grid
 from qdcli.run.plan import read_run_toml
 
@@ -283,9 +284,8 @@ def test_a_tiny_grid_runs_end_to_end_skips_and_resumes(tmp_path):
     assert {p: p.stat().st_mtime_ns for p in root.glob("*/seed=*/*.parquet")} == logs
 
     # Make train partial: seed 1 interrupted (a checkpoint, not done), finetune's seed 1 gone.
-    ckpt_path = root / "train" / "seed=1" / "checkpoint.pkl"
-    ckpt = load_checkpoint(ckpt_path)
-    save_checkpoint(ckpt_path, {**{k: v for k, v in ckpt.items() if k != "format"}, "done": False})
+    ckpt_path = checkpoint_path(root / "train" / "seed=1")
+    save_checkpoint(ckpt_path, replace(load_checkpoint(ckpt_path), done=False))
     (root / "train" / "seed=1" / "weights.npz").unlink()
     for f in (root / "finetune" / "seed=1").iterdir():
         f.unlink()

@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import os
 import re
+import signal
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -16,7 +19,10 @@ from qdcli.cli.app import app
 from qdcli.config import load_config
 from qdcli.errors import QdError
 from qdcli.run import backends as parallel
+from qdcli.run import cores
 from qdcli.run.bench import parse_workers, run_scaling
+from qdcli.run.checkpoint import checkpoint_path, load_checkpoint
+from qdcli.world.engine_guard import engines_of
 
 REPO = Path(__file__).resolve().parent.parent
 runner = CliRunner()
@@ -80,7 +86,7 @@ def test_the_reference_run_is_a_real_run(reference):
 
 def test_ray_gives_the_same_logs_and_weights_as_local(ray_instance, reference, tiny, tmp_path):
     run = train(tiny, tmp_path, "ray", "--backend", "ray")
-    assert sorted(p.name for p in run.iterdir()) == ["run.toml", "seed=0", "seed=1"]
+    assert sorted(p.name for p in run.iterdir()) == ["run.lock", "run.toml", "seed=0", "seed=1"]
     assert_same_run(reference, run)
     eps, _ = frames(run)
     assert len(eps) == len(frames(reference)[0]) >= 2 * 12  # several episodes per seed
@@ -94,23 +100,47 @@ def _resumed_step(run: Path, seed: int) -> int:
     return int(found[0])
 
 
+def _worker_pid(run: Path, seed: int) -> int:
+    """The pid of the worker running `seed`, from the line it writes when it starts."""
+    text = (run / f"seed={seed}" / "events.log").read_text()
+    return int(re.findall(r" pid (\d+) core", text)[-1])
+
+
+def _kill_worker_after_first_checkpoint(run: Path, seed: int, killed: dict) -> None:
+    """SIGKILL the worker of `seed` once it has checkpointed some training (step >= 200,
+    not done). Records the pid and the checkpoint's step in `killed`."""
+    path = checkpoint_path(run / f"seed={seed}")
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        ckpt = load_checkpoint(path) if path.exists() else None
+        if ckpt is not None and ckpt.done:
+            return
+        if ckpt is not None and ckpt.phase_step >= 200:
+            pid = _worker_pid(run, seed)
+            os.kill(pid, signal.SIGKILL)
+            killed.update(pid=pid, step=ckpt.phase_step)
+            return
+        time.sleep(0.01)
+
+
 @pytest.mark.parametrize("backend", ["local", "ray"])
-def test_a_killed_worker_resumes_from_its_checkpoint(
-    backend, request, reference, tiny, tmp_path, monkeypatch
-):
+def test_a_killed_worker_resumes_from_its_checkpoint(backend, request, reference, tiny, tmp_path):
     if backend == "ray":
         request.getfixturevalue("ray_instance")
-    flag = tmp_path / "killed"
-    # The worker running seed 1 SIGKILLs itself once, at its first report past step 700.
-    monkeypatch.setenv(parallel.FAULT_ENV, f"1:700:{flag}")
+    killed: dict = {}
+    killer = threading.Thread(
+        target=_kill_worker_after_first_checkpoint, args=(tmp_path / "cut", 1, killed)
+    )
+    killer.start()
     run = train(tiny, tmp_path, "cut", "--backend", backend, "--workers", "2")
-    assert flag.exists(), "the worker was not killed"
+    killer.join()
+    assert killed, "the worker was not killed before its seed finished"
     step = _resumed_step(run, 1)
     # From its last checkpoint (one every 200 steps), not from step 0.
-    assert 200 <= step <= 700
+    assert 200 <= killed["step"] <= step < 1200
     assert_same_run(reference, run)  # nothing lost, nothing duplicated
-    # The dead worker's engine did not outlive it (a retry's worker reaps it).
-    assert parallel.reap_orphan_engines() == 0
+    # The dead worker's engines did not outlive it (its watchdog killed them).
+    assert engines_of(killed["pid"]) == []
 
 
 def test_ray_missing_is_one_clear_line(tiny, tmp_path, monkeypatch):
@@ -138,23 +168,23 @@ def test_bad_backend_options_are_refused_before_anything_is_written(tiny, tmp_pa
 
 
 def test_core_slots_are_exclusive_and_released(tmp_path, monkeypatch):
-    monkeypatch.setattr(parallel, "core_slot_dir", lambda: tmp_path)
-    cores = parallel.available_cores()
+    monkeypatch.setattr(cores, "core_slot_dir", lambda: tmp_path)
+    mine = cores.available_cores()
     before = os.sched_getaffinity(0)
-    with parallel.core_slot(cores[:2]) as a:
-        assert a == cores[0] and os.sched_getaffinity(0) == {a}
-        with parallel.core_slot(cores[:2]) as b:
-            assert b == cores[1] and os.sched_getaffinity(0) == {b}
-            with parallel.core_slot(cores[:2]) as c:
+    with cores.core_slot(mine[:2]) as a:
+        assert a == mine[0] and os.sched_getaffinity(0) == {a}
+        with cores.core_slot(mine[:2]) as b:
+            assert b == mine[1] and os.sched_getaffinity(0) == {b}
+            with cores.core_slot(mine[:2]) as c:
                 assert c is None  # both slots held: nothing to pin to
     assert os.sched_getaffinity(0) == before
-    with parallel.core_slot(cores[:2]) as again:
-        assert again == cores[0]  # released on exit
+    with cores.core_slot(mine[:2]) as again:
+        assert again == mine[0]  # released on exit
 
 
 def test_parse_workers():
     assert parse_workers("2,1,2") == [1, 2]
-    n = len(parallel.available_cores())
+    n = len(cores.available_cores())
     for bad, msg in [("0", ">= 1"), ("a", "comma-separated"), (str(n + 1), f"only {n} cores")]:
         with pytest.raises(QdError, match=msg):
             parse_workers(bad)

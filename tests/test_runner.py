@@ -140,7 +140,7 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
     proc = subprocess.Popen(
         cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
     )
-    ckpt = tmp_path / "cut" / "seed=0" / "checkpoint.pkl"
+    ckpt = tmp_path / "cut" / "seed=0" / "checkpoint.npz"
     deadline = time.monotonic() + 120
     # Kill it once it has checkpointed past the first evaluation but is not done.
     while time.monotonic() < deadline and proc.poll() is None:
@@ -161,7 +161,7 @@ def _checkpoint_step(path: Path) -> int:
     from qdcli.run.checkpoint import load_checkpoint
 
     try:
-        return load_checkpoint(path)["phase_step"]
+        return load_checkpoint(path).phase_step
     except Exception:
         return -1
 
@@ -340,7 +340,7 @@ def test_an_engine_crash_restarts_the_game_from_the_last_checkpoint(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
     )
-    ckpt = tmp_path / "crash" / "seed=0" / "checkpoint.pkl"
+    ckpt = tmp_path / "crash" / "seed=0" / "checkpoint.npz"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and _checkpoint_step(ckpt) < 1000:
         time.sleep(0.05)

@@ -74,34 +74,65 @@ def save_weights(
     if joint:  # only then: every other file stays byte-identical to the format's first form
         header["joint"] = True
     arrays = {f"w_{m.name}": np.asarray(m.weights, dtype=np.float64) for m in modules}
+    write_bytes(path, archive_bytes(header, arrays))
+
+
+def archive_bytes(header: dict, arrays: dict[str, np.ndarray]) -> bytes:
+    """An `.npz` of plain arrays plus `header` as a JSON entry: the on-disk form of
+    weights files and checkpoints. Loading one never unpickles anything."""
     buf = io.BytesIO()
     np.savez(buf, header=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8), **arrays)
-    write_bytes(path, buf.getvalue())
+    return buf.getvalue()
+
+
+def read_archive(path: Path, what: str) -> tuple[dict, dict[str, np.ndarray]]:
+    """The header and arrays of an `archive_bytes` file whose header format is `what`
+    (e.g. "qd-weights/1"); a file that is not one is refused with one line."""
+    kind = what.split("/")[0].removeprefix("qd-")
+    try:
+        with open(path, "rb") as f:
+            if f.read(4) != b"PK\x03\x04":  # every .npz is a zip archive
+                raise ValueError("not an .npz archive")
+        with np.load(path, allow_pickle=False) as data:
+            header = json.loads(bytes(data["header"]).decode())
+            arrays = {k: np.array(data[k]) for k in data.files if k != "header"}
+        if not isinstance(header, dict) or header.get("format") != what:
+            found = header.get("format") if isinstance(header, dict) else None
+            raise ValueError(f"format {found!r}, expected {what!r}")
+    except OSError as err:
+        raise QdError(f"{path}: cannot read the {kind} file ({err.strerror or err})") from None
+    except (ValueError, KeyError, zipfile.BadZipFile, EOFError) as err:
+        if isinstance(err, KeyError):
+            reason = "no header entry"
+        elif isinstance(err, json.JSONDecodeError | UnicodeDecodeError):
+            reason = "the header is not JSON"
+        elif "allow_pickle" in str(err):  # numpy's hint for pickled entries: never taken
+            reason = "an entry holds pickled Python objects, which qd never loads"
+        else:
+            reason = str(err)
+        raise QdError(f"{path}: corrupt {kind} file ({reason})") from None
+    return header, arrays
 
 
 def load_weights(path: Path) -> WeightsFile:
     path = Path(path)
     if not path.is_file():
         raise QdError(f"{path}: no such weights file")
+    header, arrays = read_archive(path, FORMAT)
     try:
-        with np.load(path, allow_pickle=False) as data:
-            header = json.loads(bytes(data["header"]).decode())
-            if header.get("format") != FORMAT:
-                raise ValueError(f"format {header.get('format')!r}, expected {FORMAT!r}")
-            modules = {}
-            for m in header["modules"]:
-                w = np.array(data[f"w_{m['name']}"], dtype=np.float64)
-                if list(w.shape) != m["shape"] or w.shape[0] != len(header["actions"]):
-                    raise ValueError(f"module {m['name']}: matrix shape {w.shape} is inconsistent")
-                modules[m["name"]] = ModuleWeights(m["name"], w, bool(m["bias"]), m["fingerprint"])
-            joint = header.get("joint", False)
-            if not isinstance(joint, bool):
-                raise ValueError(f"joint must be true or false, got {joint!r}")
-    except QdError:
-        raise
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as err:
+        modules = {}
+        for m in header["modules"]:
+            w = np.asarray(arrays[f"w_{m['name']}"], dtype=np.float64)
+            if list(w.shape) != m["shape"] or w.shape[0] != len(header["actions"]):
+                raise ValueError(f"module {m['name']}: matrix shape {w.shape} is inconsistent")
+            modules[m["name"]] = ModuleWeights(m["name"], w, bool(m["bias"]), m["fingerprint"])
+        actions = tuple(header["actions"])
+        joint = header.get("joint", False)
+        if not isinstance(joint, bool):
+            raise ValueError(f"joint must be true or false, got {joint!r}")
+    except (ValueError, KeyError, TypeError) as err:
         raise QdError(f"{path}: corrupt weights file ({err})") from None
-    return WeightsFile(tuple(header["actions"]), modules, joint)
+    return WeightsFile(actions, modules, joint)
 
 
 def check_compatible(

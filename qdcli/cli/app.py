@@ -31,6 +31,10 @@ class _QdGroup(TyperGroup):
         except QdError as err:
             typer.echo(f"qd: error: {err}", err=True)
             raise typer.Exit(2) from None
+        except OSError as err:  # a full or read-only disk: one line, not a traceback
+            where = f"{err.filename}: " if err.filename else ""
+            typer.echo(f"qd: error: {where}{err.strerror or err}", err=True)
+            raise typer.Exit(2) from None
 
 
 app = typer.Typer(

@@ -8,11 +8,14 @@ with the logs at an episode boundary, so a rerun replays nothing twice.
 Backends (`run_tasks(..., backend=...)`):
 
 local (default)
-    A spawn-process pool of `workers` processes, each pinned to its own core (a core
-    queue hands each worker one). A worker that dies (killed, out of memory, an
-    engine segfault) breaks the whole pool: the seeds not yet finished are
-    resubmitted on a fresh pool, each resuming from its last checkpoint, at most
+    A spawn-process pool of `workers` processes, each holding a core slot for its
+    life (cores.py: slots are shared by every qd process on the machine, so two runs
+    side by side never pin to the same core). A worker that dies (killed, out of
+    memory, an engine segfault) breaks the whole pool: the seeds not yet finished
+    are resubmitted on a fresh pool, each resuming from its last checkpoint, at most
     `MAX_POOL_RESTARTS` times. With one worker the seeds run in this process.
+    Workers die with the qd process (PR_SET_PDEATHSIG), and engines with their
+    worker (world/engine_guard.py): a `kill -9` of qd leaves nothing running.
 
 ray
     One seed = one Ray task with `num_cpus=1` and `max_retries=MAX_WORKER_RETRIES`:
@@ -20,13 +23,9 @@ ray
     checkpoint. With `address` it joins an existing cluster (`ray.init(address=...)`),
     without it it starts a local Ray instance with one CPU per available core.
     Pinning: Ray schedules at most one 1-CPU task per CPU of a node but does not say
-    which core, so a task takes a node-local *core slot*: an exclusive `flock` on
-    `<tmp>/qd-core-slots-<uid>/core<k>.lock` for the first free core k of the
-    worker's affinity, held while the seed runs and pins the worker (and the engine
-    it starts) to k. The kernel drops the lock when the process dies, so a killed
-    task never leaks its core. With no free slot (a node advertising more CPUs than
-    it has cores, or other qd runs on it) the task runs unpinned and says so in the
-    seed's events.log.
+    which core, so a task takes a node-local core slot (cores.py) while the seed
+    runs. With no free slot (a node advertising more CPUs than it has cores, or
+    other qd runs on it) the task runs unpinned and says so in the seed's events.log.
     Progress: tasks send `Progress` records to a small actor (`num_cpus=0`, fire and
     forget); the driver drains it a few times a second into the same display as the
     local backend.
@@ -43,52 +42,46 @@ the --from weights, with the task) so the driver writes them; that is not built:
 a retry on another node could then only resume from what the driver holds.
 Every node also needs qdcli installed (same version) with its maps.
 
-Fault injection for tests: `QD_FAULT_KILL="<seed>:<step>:<flag file>"` in the
-driver's environment makes the worker running that seed SIGKILL itself at its first
-progress report at or past `step`, once (it creates the flag file first).
+Each seed's events.log says where it ran: host, pid and core of the worker that
+started (or resumed) it.
 """
 
 from __future__ import annotations
 
 import contextlib
-import fcntl
+import ctypes
 import functools
 import multiprocessing as mp
 import os
 import queue
 import signal
 import socket
-import tempfile
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import replace
 from pathlib import Path
 
 from qdcli.errors import QdError
-from qdcli.run.checkpoint import load_checkpoint
+from qdcli.run.checkpoint import checkpoint_path, load_checkpoint
+from qdcli.run.cores import available_cores, claim_core, core_slot
 from qdcli.run.logs import seed_dir
 from qdcli.run.progress import Progress
 from qdcli.run.seed_loop import run_seed
 from qdcli.run.tasks import EvalTask, SeedTask, with_core
+from qdcli.world.engine_guard import reap_orphan_engines
 
 BACKENDS = ("local", "ray")
 MAX_POOL_RESTARTS = 3  # local: fresh pools after a worker died, per run_tasks call
 MAX_WORKER_RETRIES = 3  # ray: reruns of a task whose worker died
-FAULT_ENV = "QD_FAULT_KILL"
-ENGINE_OWNER_ENV = "QD_ENGINE_OWNER"
 RAY_MISSING = "--backend ray needs the ray extra: pip install 'qdcli[ray]'"
 
 Task = SeedTask | EvalTask
-Fault = tuple[int, int, str] | None
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
-_worker_core: int | None = None
+_worker_core: int | None = None  # a pool worker's core slot, held for its life
 _worker_progress = None
-
-
-def available_cores() -> list[int]:
-    return sorted(os.sched_getaffinity(0))
 
 
 def check_backend(backend: str, address: str | None = None) -> None:
@@ -118,117 +111,71 @@ def run_tasks(
     check_backend(backend, address)
     if not tasks:
         return
-    fault = _fault_from_env()
+    for t in tasks:  # an unreadable or foreign checkpoint: refused before anything starts
+        if isinstance(t, SeedTask):
+            load_checkpoint(checkpoint_path(seed_dir(t.run_dir, t.seed)))
     if backend == "ray":
-        _run_ray(tasks, workers, on_progress, address, fault)
+        _run_ray(tasks, workers, on_progress, address)
     else:
-        _run_local(tasks, workers or len(available_cores()), on_progress, fault)
+        _run_local(tasks, workers or len(available_cores()), on_progress)
 
 
 # ------------------------------------------------------------------ one seed, anywhere
 
 
-def _run_one(task: Task, core: int | None, progress, fault: Fault) -> None:
+def _run_one(task: Task, core: int | None, progress) -> None:
     """What every worker process (pool or Ray) does for one task."""
     _prepare_worker_process()
-    _note_resume(task, core)
-    run_seed(with_core(task, core), _faulty(progress, task, fault))
+    _note_start(task, core)
+    run_seed(with_core(task, core), progress)
 
 
 def _prepare_worker_process() -> None:
-    """Before this worker starts engines: (1) no file descriptor of the worker is
+    """Before this worker starts engines: no file descriptor of the worker is
     inherited by them. A pool worker's liveness pipe and a Ray worker's sockets would
-    otherwise stay open in an engine that outlives a killed worker, and the pool (or
-    raylet) would never notice the death. (2) Engines carry their owner's pid in
-    their environment, so that `reap_orphan_engines` can find them once it is dead
-    (ViZDoom engines do not exit when their controller does)."""
+    otherwise stay open in an engine, and the pool (or raylet) would not notice the
+    worker's death until the engine's. Engines left by dead workers are reaped."""
     for name in os.listdir("/proc/self/fd"):
         fd = int(name)
         if fd > 2:
             with contextlib.suppress(OSError):
                 os.set_inheritable(fd, False)
-    os.environ[ENGINE_OWNER_ENV] = str(os.getpid())
     reap_orphan_engines()
 
 
-def _alive(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[-1].split()[0] != "Z"  # a zombie is dead
+def _die_with_parent(parent: int) -> None:
+    """SIGKILL this worker as soon as its parent (the qd process) dies: an orphaned
+    worker would train on with nobody to report to, then hang. Linux only."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent:  # it died before the line above
+        os._exit(1)
 
 
-def reap_orphan_engines() -> int:
-    """SIGKILL this user's processes on this node whose `QD_ENGINE_OWNER` process is
-    dead: the engines of a killed worker. Returns how many were killed."""
-    killed, uid = 0, os.getuid()
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            if d.stat().st_uid != uid:
-                continue
-            environ = (d / "environ").read_bytes()
-        except OSError:
-            continue
-        for item in environ.split(b"\0"):
-            if item.startswith(ENGINE_OWNER_ENV.encode() + b"="):
-                owner = item.split(b"=", 1)[1]
-                if owner.isdigit() and int(owner) != int(d.name) and not _alive(int(owner)):
-                    with contextlib.suppress(OSError):
-                        os.kill(int(d.name), signal.SIGKILL)
-                        killed += 1
-                break
-    return killed
-
-
-def _note_resume(task: Task, core: int | None) -> None:
-    """A line in the seed's events.log when a task starts from a checkpoint (a retry
-    after a dead worker, or --resume): where it resumes and on which core."""
+def _note_start(task: Task, core: int | None) -> None:
+    """A line in the seed's events.log saying where the seed (re)starts: host, pid and
+    core, and the checkpoint it resumes from (a retry after a dead worker, --resume)."""
     if not isinstance(task, SeedTask):
         return
     folder = seed_dir(task.run_dir, task.seed)
-    ckpt = load_checkpoint(folder / "checkpoint.pkl")
-    if ckpt is None or ckpt.get("done"):
+    ckpt = load_checkpoint(checkpoint_path(folder))
+    if ckpt is not None and ckpt.done:
         return
-    _event(
-        folder,
-        f"resuming from checkpoint at step {ckpt['total_step']} "
-        f"(phase {ckpt['phase_index']}, episode {ckpt['episode']}) "
-        f"on {socket.gethostname()} pid {os.getpid()} core {core}",
-    )
+    where = f"on {socket.gethostname()} pid {os.getpid()} core {core}"
+    if ckpt is None:
+        _event(folder, f"starting {where}")
+    else:
+        _event(
+            folder,
+            f"resuming from checkpoint at step {ckpt.total_step} "
+            f"(phase {ckpt.phase_index}, episode {ckpt.episode}) {where}",
+        )
 
 
 def _event(folder: Path, text: str) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     with open(folder / "events.log", "a") as f:
         f.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {text}\n")
-
-
-def _fault_from_env() -> Fault:
-    spec = os.environ.get(FAULT_ENV)
-    if not spec:
-        return None
-    try:
-        seed, step, flag = spec.split(":", 2)
-        return int(seed), int(step), flag
-    except ValueError:
-        raise QdError(f"{FAULT_ENV}: expected <seed>:<step>:<flag file>, got {spec!r}") from None
-
-
-def _faulty(progress, task: Task, fault: Fault):
-    if fault is None or fault[0] != task.seed:
-        return progress
-    _, step, flag = fault
-
-    def report(p: Progress) -> None:
-        progress(p)
-        if p.step >= step and not p.done and not os.path.exists(flag):
-            Path(flag).touch()
-            os.kill(os.getpid(), signal.SIGKILL)
-
-    return report
 
 
 def _absolute(task: Task) -> Task:
@@ -245,6 +192,8 @@ def _absolute(task: Task) -> Task:
 
 
 def _one_line(err: BaseException) -> str:
+    if isinstance(err, OSError) and err.strerror:  # a full or read-only disk, say
+        return f"{err.filename}: {err.strerror}" if err.filename else err.strerror
     text = str(err).strip().splitlines()
     if isinstance(err, QdError):
         return text[0] if text else type(err).__name__
@@ -254,15 +203,14 @@ def _one_line(err: BaseException) -> str:
 # ---------------------------------------------------------------------------- local
 
 
-def _run_local(tasks, workers: int, on_progress, fault: Fault) -> None:
-    cores = available_cores()
+def _run_local(tasks, workers: int, on_progress) -> None:
     workers = max(1, min(workers, len(tasks)))
     if workers == 1:
-        _run_inline(tasks, cores[0], on_progress)
+        _run_inline(tasks, on_progress)
         return
     remaining, failures, restarts = list(tasks), [], 0
     while remaining:
-        died, failed = _run_pool(remaining, workers, cores, on_progress, fault)
+        died, failed = _run_pool(remaining, workers, on_progress)
         failures += failed
         if not died:
             break
@@ -287,19 +235,16 @@ def _run_local(tasks, workers: int, on_progress, fault: Fault) -> None:
         raise QdError("; ".join(failures))
 
 
-def _run_pool(tasks, workers: int, cores: list[int], on_progress, fault: Fault):
+def _run_pool(tasks, workers: int, on_progress):
     """One pool over `tasks`. Returns (tasks whose worker died, failure lines)."""
     ctx = mp.get_context("spawn")  # no engine or threads are inherited by a worker
     progress_q = ctx.Queue()
-    core_q = ctx.Queue()
-    for i in range(workers):
-        core_q.put(cores[i % len(cores)])
     failures: list[str] = []
     died: list[Task] = []
     with ProcessPoolExecutor(
-        workers, mp_context=ctx, initializer=_init_worker, initargs=(core_q, progress_q)
+        workers, mp_context=ctx, initializer=_init_worker, initargs=(os.getpid(), progress_q)
     ) as pool:
-        pending = {pool.submit(_work, t, fault): t for t in tasks}
+        pending = {pool.submit(_work, t): t for t in tasks}
         while pending:
             done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
             _drain(progress_q, on_progress)
@@ -315,28 +260,27 @@ def _run_pool(tasks, workers: int, cores: list[int], on_progress, fault: Fault):
     return died, failures
 
 
-def _run_inline(tasks, core: int, on_progress) -> None:
-    """One worker: run in this process, pinned for the duration, then unpinned."""
-    before = os.sched_getaffinity(0)
-    os.sched_setaffinity(0, {core})
-    try:
+def _run_inline(tasks, on_progress) -> None:
+    """One worker: run in this process, on a core slot for the duration."""
+    with core_slot() as core:
         for t in tasks:
-            _note_resume(t, None)
+            _note_start(t, core)
             run_seed(with_core(t, None), on_progress)
-    finally:
-        os.sched_setaffinity(0, before)
 
 
-def _init_worker(core_q, progress_q) -> None:
+def _init_worker(parent: int, progress_q) -> None:
     global _worker_core, _worker_progress
-    _worker_core = core_q.get()
+    _die_with_parent(parent)
     _worker_progress = progress_q
-    os.sched_setaffinity(0, {_worker_core})
+    claim = claim_core()  # the slot's lock fd stays open until this worker exits
+    if claim is not None:
+        _worker_core = claim[0]
+        os.sched_setaffinity(0, {_worker_core})
 
 
-def _work(task: Task, fault: Fault = None) -> None:
+def _work(task: Task) -> None:
     try:
-        _run_one(task, _worker_core, _worker_progress.put, fault)
+        _run_one(task, _worker_core, _worker_progress.put)
     except QdError:
         raise
     except Exception as err:  # make a worker's unexpected failure one readable line
@@ -362,37 +306,7 @@ def _import_ray():
     return ray
 
 
-def core_slot_dir() -> Path:
-    return Path(tempfile.gettempdir()) / f"qd-core-slots-{os.getuid()}"
-
-
-@contextlib.contextmanager
-def core_slot(cores: Sequence[int] | None = None) -> Iterator[int | None]:
-    """Hold the first free node-local core slot of `cores` (default: this process's
-    affinity) and pin this process to that core; yields the core, or None when every
-    slot is taken (then nothing is pinned). The previous affinity is restored after."""
-    cores = list(cores) if cores is not None else available_cores()
-    folder = core_slot_dir()
-    folder.mkdir(parents=True, exist_ok=True)
-    before = os.sched_getaffinity(0)
-    for core in cores:
-        fd = os.open(folder / f"core{core}.lock", os.O_CREAT | os.O_RDWR, 0o600)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            continue
-        try:
-            os.sched_setaffinity(0, {core})
-            yield core
-        finally:
-            os.sched_setaffinity(0, before)
-            os.close(fd)  # releases the lock
-        return
-    yield None
-
-
-def _ray_work(task: Task, sink, fault: Fault) -> None:
+def _ray_work(task: Task, sink) -> None:
     """The body of one Ray task (runs on a worker node)."""
     if not (task.run_dir / "run.toml").is_file():
         raise QdError(
@@ -403,7 +317,7 @@ def _ray_work(task: Task, sink, fault: Fault) -> None:
         if core is None and isinstance(task, SeedTask):
             _event(seed_dir(task.run_dir, task.seed), "no free core slot: running unpinned")
         try:
-            _run_one(task, core, sink.put.remote, fault)
+            _run_one(task, core, sink.put.remote)
         except QdError:
             raise
         except Exception as err:
@@ -452,7 +366,7 @@ def _start_ray(ray, address: str | None) -> bool:
     return True
 
 
-def _run_ray(tasks, workers: int | None, on_progress, address: str | None, fault: Fault) -> None:
+def _run_ray(tasks, workers: int | None, on_progress, address: str | None) -> None:
     ray = _import_ray()
     started = _start_ray(ray, address)
     try:
@@ -471,7 +385,7 @@ def _run_ray(tasks, workers: int | None, on_progress, address: str | None, fault
             while todo or refs:
                 while todo and len(refs) < limit:
                     t = todo.pop(0)
-                    refs[work.remote(t, sink, fault)] = t
+                    refs[work.remote(t, sink)] = t
                 done, _ = ray.wait(list(refs), num_returns=1, timeout=0.2)
                 drain()
                 for ref in done:

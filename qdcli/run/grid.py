@@ -19,7 +19,7 @@ from pathlib import Path
 
 from qdcli.config import Config, ExperimentConfig, ExperimentRun, load_config, override
 from qdcli.errors import QdError
-from qdcli.run.checkpoint import load_checkpoint
+from qdcli.run.checkpoint import checkpoint_path, load_checkpoint
 from qdcli.run.evaluation import check_eval_task
 from qdcli.run.logs import EVALS, log_path, seed_dir
 from qdcli.run.plan import (
@@ -230,12 +230,12 @@ def seed_state(run: GridRun, seed: int) -> tuple[str, int]:
         done = log_path(run.run_dir, seed, EVALS).is_file()
         return ("done" if done else "missing"), 0
     folder = seed_dir(run.run_dir, seed)
-    ckpt = load_checkpoint(folder / "checkpoint.pkl")
+    ckpt = load_checkpoint(checkpoint_path(folder))
     if ckpt is None:
         return "missing", 0
-    if ckpt.get("done") and (folder / "weights.npz").is_file():
+    if ckpt.done and (folder / "weights.npz").is_file():
         return "done", run.steps_per_seed
-    return "running", int(ckpt.get("total_step", 0))
+    return "running", ckpt.total_step
 
 
 def _conflict(run: GridRun) -> str | None:

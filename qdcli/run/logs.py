@@ -6,7 +6,7 @@ Layout of one run (SPEC "Logs"):
     results/<run>/seed=<k>/episodes.parquet   training episodes of seed k
     results/<run>/seed=<k>/evals.parquet      evaluation episodes of seed k
     results/<run>/seed=<k>/weights.npz        final weights (see weights.py)
-    results/<run>/seed=<k>/checkpoint.pkl     resume point (see checkpoint.py)
+    results/<run>/seed=<k>/checkpoint.npz     resume point (see checkpoint.py)
 
 Every file carries its own `seed` column, so a file read alone is self-describing; a
 run is read whole with `read_run()` (a pyarrow dataset over the seed files, columns

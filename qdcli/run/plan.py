@@ -21,8 +21,10 @@ from pathlib import Path
 from qdcli.atomic import write_bytes
 from qdcli.config import MODULE_NAMES, Config, MapConfig, ScoreRule, config_to_dict
 from qdcli.errors import QdError
+from qdcli.run.lock import claim_new_run_dir, hold_run_lock
 from qdcli.run.logs import seed_dir
 from qdcli.run.tasks import Phase, SeedTask
+from qdcli.world.wad import check_map_lump
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -197,6 +199,7 @@ def custom_map(wad: Path, lump: str, like: MapConfig) -> MapConfig:
     100 per kill)."""
     if not wad.is_file():
         raise QdError(f"--map {wad}: no such map name or WAD file")
+    check_map_lump(wad, lump)  # refuse what the engine would quietly replace
     return replace(
         like,
         name=wad.stem,
@@ -214,14 +217,10 @@ def custom_map(wad: Path, lump: str, like: MapConfig) -> MapConfig:
 def prepare_run_dir(plan: RunPlan, cfg: Config, *, resume: bool, argv: list[str]) -> None:
     """Create `results/<run>/run.toml`, or check it on --resume. Never overwrites."""
     path = plan.run_dir / "run.toml"
-    if plan.run_dir.exists() and not resume:
-        raise QdError(
-            f"{plan.run_dir}: run already exists (use --resume to continue it, "
-            "or --name for a new run)"
-        )
     if resume:
         if not path.is_file():
             raise QdError(f"{plan.run_dir}: no run to resume (no run.toml)")
+        hold_run_lock(plan.run_dir, argv)  # one writer per run (lock.py)
         stored = read_run_toml(plan.run_dir)
         if (
             stored.get("config") != stored_form(cfg)
@@ -232,7 +231,7 @@ def prepare_run_dir(plan: RunPlan, cfg: Config, *, resume: bool, argv: list[str]
                 "resume it with the same options"
             )
         return
-    plan.run_dir.mkdir(parents=True)
+    claim_new_run_dir(plan.run_dir, argv)
     run = {
         "name": plan.run_dir.name,
         "method": plan.method,

@@ -30,7 +30,7 @@ from qdcli.agent.weights import (
 from qdcli.agent.weights import save_weights as write_weights_file
 from qdcli.config import MODULE_NAMES, DistanceGrid
 from qdcli.errors import EngineCrash, QdError
-from qdcli.run.checkpoint import load_checkpoint, save_checkpoint
+from qdcli.run.checkpoint import Checkpoint, checkpoint_path, load_checkpoint, save_checkpoint
 from qdcli.run.episode import EpisodeTally, explorer_module, play_episode
 from qdcli.run.evaluation import frozen_agent, run_evaluation
 from qdcli.run.logs import EPISODES, EVALS, log_path, read_log, seed_dir, write_log
@@ -68,7 +68,7 @@ class _Seed:
         self.cfg = task.config
         self.progress = progress or (lambda p: None)
         self.dir = seed_dir(task.run_dir, task.seed)
-        self.ckpt_path = self.dir / "checkpoint.pkl"
+        self.ckpt_path = checkpoint_path(self.dir)
         self.sessions: dict[str, GameSession] = {}
         self.attack = self.cfg.game.actions.index("ATTACK")
         self.total = total_steps(task)
@@ -98,10 +98,19 @@ class _Seed:
         ckpt = load_checkpoint(self.ckpt_path)
         if ckpt is None:
             return _SeedState()
-        st = _SeedState(**{k: v for k, v in ckpt.items() if k != "format" and k != "rows"})
+        st = _SeedState(
+            phase_index=ckpt.phase_index,
+            phase_step=ckpt.phase_step,
+            total_step=ckpt.total_step,
+            episode=ckpt.episode,
+            eval_index=ckpt.eval_index,
+            agent=ckpt.agent,
+            finished=ckpt.finished,
+            done=ckpt.done,
+        )
         # Logs may hold rows written after the checkpoint (a crash in between): the
         # checkpoint's counts say which rows are part of the consistent state.
-        n_ep, n_ev = ckpt["rows"]
+        n_ep, n_ev = ckpt.episode_rows, ckpt.eval_rows
         st.episode_rows = _read_rows(log_path(self.task.run_dir, self.task.seed, EPISODES))[:n_ep]
         st.eval_rows = _read_rows(log_path(self.task.run_dir, self.task.seed, EVALS))[:n_ev]
         if len(st.episode_rows) != n_ep or len(st.eval_rows) != n_ev:
@@ -114,18 +123,19 @@ class _Seed:
     def save_state(self, st: _SeedState, agent: QDecompositionAgent | None) -> None:
         write_log(log_path(self.task.run_dir, self.task.seed, EPISODES), st.episode_rows, EPISODES)
         write_log(log_path(self.task.run_dir, self.task.seed, EVALS), st.eval_rows, EVALS)
-        state = {
-            "phase_index": st.phase_index,
-            "phase_step": st.phase_step,
-            "total_step": st.total_step,
-            "episode": st.episode,
-            "eval_index": st.eval_index,
-            "agent": agent.state_dict() if agent is not None else None,
-            "finished": st.finished,
-            "done": st.done,
-            "rows": (len(st.episode_rows), len(st.eval_rows)),
-        }
-        save_checkpoint(self.ckpt_path, state)
+        ckpt = Checkpoint(
+            phase_index=st.phase_index,
+            phase_step=st.phase_step,
+            total_step=st.total_step,
+            episode=st.episode,
+            eval_index=st.eval_index,
+            agent=agent.state_dict() if agent is not None else None,
+            finished=st.finished,
+            done=st.done,
+            episode_rows=len(st.episode_rows),
+            eval_rows=len(st.eval_rows),
+        )
+        save_checkpoint(self.ckpt_path, ckpt)
 
     # -- the run -----------------------------------------------------------------------
 
@@ -443,8 +453,8 @@ def run_seed(
 
 
 def seed_finished(run_dir: Path, seed: int) -> bool:
-    ckpt = load_checkpoint(seed_dir(run_dir, seed) / "checkpoint.pkl")
-    return bool(ckpt and ckpt.get("done"))
+    ckpt = load_checkpoint(checkpoint_path(seed_dir(run_dir, seed)))
+    return bool(ckpt and ckpt.done)
 
 
 def _read_rows(path: Path) -> list[dict]:

@@ -3,7 +3,9 @@
 `create_game` builds a headless, HUD-less engine on one of our PWADs with the
 project's buttons and game variables; the game session (game.py) builds on it.
 `check_map` loads a WAD in a child process first, because a broken DECORATE lump
-kills the loading process with a segfault inside init() (ENGINE.md).
+kills the loading process with a segfault inside init() (ENGINE.md). Both read the
+WAD's directory before any engine starts (`wad.check_map_lump`), and every engine is
+guarded so that it dies with the process that started it (`engine_guard`).
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ import vizdoom
 from qdcli import config
 from qdcli.errors import QdError
 from qdcli.world.decorate import SHOT_COUNTER_SLOT
+from qdcli.world.engine_guard import guard_engines
+from qdcli.world.wad import check_map_lump
 
 SHOTS_VARIABLE = f"AMMO{SHOT_COUNTER_SLOT}"
 """Shots fired this episode: our maps' shot counter, read as the ammo of its weapon slot."""
@@ -75,6 +79,8 @@ def _headless_game(
     wad = Path(wad)
     if not wad.is_file():
         raise QdError(f"{wad}: map WAD not found")
+    check_map_lump(wad, lump)  # else the engine would play the IWAD's MAP01 instead
+    guard_engines()  # the engine this game starts dies with this process
     try:
         res = getattr(vizdoom.ScreenResolution, resolution)
     except AttributeError as err:
@@ -207,6 +213,7 @@ def check_map(wad: str | Path, lump: str = "MAP01", *, timeout_s: float = 60) ->
     wad = Path(wad)
     if not wad.is_file():
         raise QdError(f"{wad}: map WAD not found")
+    check_map_lump(wad, lump)
     digest = hashlib.sha256(wad.read_bytes() + lump.upper().encode()).hexdigest()
     stamp = cache_dir() / "checked" / digest
     if stamp.exists():

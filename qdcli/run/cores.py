@@ -1,0 +1,62 @@
+"""Core slots: one engine-running process per CPU core, across every qd on the machine.
+
+A process that runs seeds takes a *core slot*: an exclusive `flock` on
+`<tmp>/qd-core-slots-<uid>/core<k>.lock` for the first free core k of its affinity,
+held while it runs, and pins itself (and the engines it starts) to k. Two runs side
+by side therefore never pin to the same core, and the kernel drops the lock when the
+process dies, so a killed worker never leaks its core. With no free slot (more
+workers than cores, or other qd runs holding them) a process runs unpinned.
+The folder is node-local (the temp dir), so Ray workers on one node share it too.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+import tempfile
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+
+def available_cores() -> list[int]:
+    return sorted(os.sched_getaffinity(0))
+
+
+def core_slot_dir() -> Path:
+    return Path(tempfile.gettempdir()) / f"qd-core-slots-{os.getuid()}"
+
+
+def claim_core(cores: Sequence[int] | None = None) -> tuple[int, int] | None:
+    """(core, lock fd) of the first free slot of `cores` (default: this process's
+    affinity), the lock held until the fd is closed; None when every slot is taken."""
+    folder = core_slot_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    for core in list(cores) if cores is not None else available_cores():
+        fd = os.open(folder / f"core{core}.lock", os.O_CREAT | os.O_RDWR, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            continue
+        return core, fd
+    return None
+
+
+@contextlib.contextmanager
+def core_slot(cores: Sequence[int] | None = None) -> Iterator[int | None]:
+    """Hold a free core slot and pin this process to its core while in the block;
+    yields the core, or None when every slot is taken (then nothing is pinned). The
+    previous affinity is restored after."""
+    claim = claim_core(cores)
+    if claim is None:
+        yield None
+        return
+    core, fd = claim
+    before = os.sched_getaffinity(0)
+    try:
+        os.sched_setaffinity(0, {core})
+        yield core
+    finally:
+        os.sched_setaffinity(0, before)
+        os.close(fd)  # releases the slot
