@@ -58,7 +58,7 @@ def test_a_checkpoint_round_trips_exactly_and_resumes_the_agent_bit_identically(
     back = load_checkpoint(path)
     assert path.name == "checkpoint.npz"
     assert (back.phase_index, back.phase_step, back.total_step, back.episode) == (3, 500, 2500, 17)
-    assert (back.eval_index, back.done, back.episode_rows, back.eval_rows) == (2, False, 17, 6)
+    assert (back.eval_index, back.done, back.n_episode_rows, back.n_eval_rows) == (2, False, 17, 6)
     np.testing.assert_array_equal(back.finished["health"], finished["health"])
     assert back.agent["rng"] == ckpt.agent["rng"]  # the 128-bit PCG64 state, exactly
     # The restored agent continues exactly as the original does.

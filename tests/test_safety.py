@@ -347,8 +347,7 @@ def test_a_read_only_results_folder_is_one_line_and_untouched(finished_run):
     lines = proc.stderr.strip().splitlines()
     assert lines == [
         f"qd: error: {results / 'new'}: cannot create the run folder (Read-only file system)",
-        f"qd: error: {results / 'done'}: cannot write to the run folder (Read-only file "
-        "system)",
+        f"qd: error: {results / 'done'}: cannot write to the run folder (Read-only file system)",
     ], proc.stderr
     assert re.findall(r"rc=\d+", proc.stdout) == ["rc=2", "rc=2"]
     assert _tree_digest(results) == before

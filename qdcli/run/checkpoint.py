@@ -39,8 +39,8 @@ class Checkpoint:
     agent: dict | None  # QDecompositionAgent.state_dict() of the current phase, if any
     finished: dict[str, np.ndarray]  # module -> weights, of the phases finished
     done: bool
-    episode_rows: int  # rows of episodes.parquet / evals.parquet that belong to it
-    eval_rows: int
+    n_episode_rows: int  # rows of episodes.parquet / evals.parquet that belong to it
+    n_eval_rows: int
 
 
 _INTS = ("phase_index", "phase_step", "total_step", "episode", "eval_index")
@@ -78,7 +78,7 @@ def load_checkpoint(path: Path) -> Checkpoint | None:
 
 
 def _check(ckpt: Checkpoint) -> None:
-    for name in (*_INTS, "episode_rows", "eval_rows"):
+    for name in (*_INTS, "n_episode_rows", "n_eval_rows"):
         value = getattr(ckpt, name)
         if type(value) is not int or value < 0:
             raise ValueError(f"{name} = {value!r}")

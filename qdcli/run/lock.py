@@ -77,8 +77,7 @@ def claim_new_run_dir(run_dir: Path, argv: list[str]) -> None:
         Path(run_dir).mkdir(parents=True)
     except FileExistsError:
         raise QdError(
-            f"{run_dir}: run already exists (use --resume to continue it, "
-            "or --name for a new run)"
+            f"{run_dir}: run already exists (use --resume to continue it, or --name for a new run)"
         ) from None
     except OSError as err:
         raise QdError(f"{run_dir}: cannot create the run folder ({err.strerror})") from None

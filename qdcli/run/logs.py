@@ -3,6 +3,7 @@
 Layout of one run (SPEC "Logs"):
 
     results/<run>/run.toml                    resolved config, versions, commit, command
+    results/<run>/run.lock                    who writes the run now (see lock.py)
     results/<run>/seed=<k>/episodes.parquet   training episodes of seed k
     results/<run>/seed=<k>/evals.parquet      evaluation episodes of seed k
     results/<run>/seed=<k>/weights.npz        final weights (see weights.py)

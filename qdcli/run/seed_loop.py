@@ -12,7 +12,7 @@ Resuming from a checkpoint therefore replays exactly what an uninterrupted run d
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +57,12 @@ class _SeedState:
     done: bool = False
 
 
+# What the checkpoint holds of the state (the logs' rows are held as their counts).
+_IN_CHECKPOINT = tuple(
+    f.name for f in fields(Checkpoint) if f.name in {g.name for g in fields(_SeedState)}
+)
+
+
 class _Seed:
     """Runs one SeedTask; sessions and modules live here, state in `_SeedState`."""
 
@@ -98,19 +104,10 @@ class _Seed:
         ckpt = load_checkpoint(self.ckpt_path)
         if ckpt is None:
             return _SeedState()
-        st = _SeedState(
-            phase_index=ckpt.phase_index,
-            phase_step=ckpt.phase_step,
-            total_step=ckpt.total_step,
-            episode=ckpt.episode,
-            eval_index=ckpt.eval_index,
-            agent=ckpt.agent,
-            finished=ckpt.finished,
-            done=ckpt.done,
-        )
+        st = _SeedState(**{name: getattr(ckpt, name) for name in _IN_CHECKPOINT})
         # Logs may hold rows written after the checkpoint (a crash in between): the
         # checkpoint's counts say which rows are part of the consistent state.
-        n_ep, n_ev = ckpt.episode_rows, ckpt.eval_rows
+        n_ep, n_ev = ckpt.n_episode_rows, ckpt.n_eval_rows
         st.episode_rows = _read_rows(log_path(self.task.run_dir, self.task.seed, EPISODES))[:n_ep]
         st.eval_rows = _read_rows(log_path(self.task.run_dir, self.task.seed, EVALS))[:n_ev]
         if len(st.episode_rows) != n_ep or len(st.eval_rows) != n_ev:
@@ -124,16 +121,10 @@ class _Seed:
         write_log(log_path(self.task.run_dir, self.task.seed, EPISODES), st.episode_rows, EPISODES)
         write_log(log_path(self.task.run_dir, self.task.seed, EVALS), st.eval_rows, EVALS)
         ckpt = Checkpoint(
-            phase_index=st.phase_index,
-            phase_step=st.phase_step,
-            total_step=st.total_step,
-            episode=st.episode,
-            eval_index=st.eval_index,
+            **{name: getattr(st, name) for name in _IN_CHECKPOINT if name != "agent"},
             agent=agent.state_dict() if agent is not None else None,
-            finished=st.finished,
-            done=st.done,
-            episode_rows=len(st.episode_rows),
-            eval_rows=len(st.eval_rows),
+            n_episode_rows=len(st.episode_rows),
+            n_eval_rows=len(st.eval_rows),
         )
         save_checkpoint(self.ckpt_path, ckpt)
 

@@ -2,7 +2,7 @@
 
 A ViZDoom engine is a child process that vizdoom's C++ code starts; it ignores
 SIGTERM and keeps running, reparented to init, when its owner dies
-(docs/engine.md "Failure modes"). So every engine carries its owner's pid in its
+(ENGINE.md "Failure modes"). So every engine carries its owner's pid in its
 environment (`QD_ENGINE_OWNER`), and:
 
 - `guard_engines()`, called before every engine start, gives the calling process one
@@ -46,6 +46,7 @@ def guard_engines() -> None:
         pass_fds=(read_end,),
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,  # holds no caller's pipe open after the owner's exit
         env=env,  # the watchdog is no engine of this owner
     )
     os.close(read_end)
