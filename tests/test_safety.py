@@ -32,7 +32,7 @@ from qdcli.world.engine_guard import engines_of
 
 REPO = Path(__file__).resolve().parent.parent
 QUICK = REPO / "experiments" / "quick.toml"
-LONG = ("--steps", "100000", "--eval-every", "0", "--eval-episodes", "1")
+LONG = ("--steps", "10000000", "--eval-every", "0", "--eval-episodes", "1")
 TINY = ("--seeds", "1", "--steps", "200", "--eval-every", "0", "--eval-episodes", "1")
 runner = CliRunner()
 
@@ -66,16 +66,17 @@ def session_processes(sid: int) -> list[str]:
 @contextlib.contextmanager
 def running(cmd: list[str], **kwargs):
     """A qd process in its own session; whatever is left of it is killed after."""
-    proc = subprocess.Popen(
-        cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        **kwargs,
-    )  # fmt: skip
-    try:
-        yield proc
-    finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
+    with tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(
+            cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=err, **kwargs
+        )
+        proc.error_text = lambda: (err.seek(0), err.read())[1]
+        try:
+            yield proc
+        finally:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
 
 
 def wait_training(run: Path, seeds: list[int], proc: subprocess.Popen) -> None:
@@ -83,7 +84,7 @@ def wait_training(run: Path, seeds: list[int], proc: subprocess.Popen) -> None:
     so then every seed is training."""
     deadline = time.monotonic() + 180
     while not all(checkpoint_path(run / f"seed={s}").exists() for s in seeds):
-        assert proc.poll() is None, "qd exited before training"
+        assert proc.poll() is None, f"qd exited before training: {proc.error_text()}"
         assert time.monotonic() < deadline, "qd did not start training"
         time.sleep(0.1)
     time.sleep(0.5)
@@ -269,6 +270,7 @@ def test_two_runs_side_by_side_never_pin_to_the_same_core(tmp_path):
             env=env, capture_output=True, text=True, timeout=300,
         )  # fmt: skip
         assert b.returncode == 0, b.stderr
+        assert a.poll() is None, f"the first run stopped: {a.error_text()}"
     cores_a, cores_b = _cores(tmp_path / "a"), _cores(tmp_path / "b")
     assert len(cores_a) == len(cores_b) == 2
     pinned = [c for c in cores_a + cores_b if c != "None"]

@@ -93,11 +93,12 @@ def test_a_file_that_is_not_the_asked_map_is_refused_with_one_line(tmp_path, cas
         check_map_lump(path, lump)
     assert str(err.value) == message
     # The engine's own entry points refuse it the same way, before an engine starts.
+    before = set(engines_of(os.getpid()))  # what this test process started before
     for start in (lambda: create_game(path, lump), lambda: check_map(path, lump)):
         with pytest.raises(QdError) as err:
             start()
         assert str(err.value) == message
-    assert engines_of(os.getpid()) == []
+    assert set(engines_of(os.getpid())) <= before
 
 
 def test_a_real_map_passes_and_lists_its_maps():
