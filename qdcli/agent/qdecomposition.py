@@ -23,47 +23,26 @@ bootstrap, monolithic's shared TD error); the default path is Algorithm 3 as abo
 
 Feature index arrays must hold unique, in-range, non-negative indices (binary features:
 a duplicate would count twice in Q but be updated once).
+
+Speed: a step's arithmetic (every module's Q values, the greedy candidates, the obey
+counts and the TD update) runs in two compiled calls (qdcli.agent.kernels) on one flat
+weight buffer, bit-identical to the numpy expressions above; `module_q` and `q` stay
+plain numpy.
 """
 
 from __future__ import annotations
 
 import copy
 from collections.abc import Sequence
-from operator import add
 from typing import Any
 
 import numpy as np
 
-from qdcli.agent import arbitrators
+from qdcli.agent import arbitrators, kernels
 from qdcli.config import AgentConfig
 from qdcli.errors import QdError
 
 Features = Sequence[np.ndarray]  # one int array of active indices per module
-
-
-def _sequential_sum_limit() -> int:
-    """The longest float64 vector (up to 7) whose numpy sum is the plain left-to-right
-    sum ((x0 + x1) + x2) + ..., as the update's Python path computes it.
-
-    Speed: most modules have 0-3 active features, and a few Python float operations
-    beat a numpy call there. The result must stay bit-identical to `active.sum()`, so
-    probe this numpy's summation order instead of assuming it (numpy 2.x sums short
-    vectors left to right; longer ones pairwise/SIMD). Two terms are always exact.
-    """
-    rng = np.random.default_rng(20240611)
-    for m in range(3, 8):
-        for _ in range(200):
-            x = rng.standard_normal(m) * 10.0 ** rng.integers(-6, 7, m)
-            seq = x[0].item()
-            for v in x[1:].tolist():
-                seq += v
-            if x.sum().item() != seq:
-                return m - 1
-    return 7
-
-
-# Active-feature counts up to this use plain Python floats in the TD update.
-_PY_SUM_MAX = _sequential_sum_limit()
 
 
 def normalise_bias_index(index: int | None, n_features: int, where: str) -> int | None:
@@ -137,18 +116,37 @@ class QDecompositionAgent:
         self._rng = rng
         self._normalize = bool(normalize_alpha)
         self._rules = arbitrators.rules(arbitrator)
-        self._bootstrap = arbitrators.bootstrap_rule(self._rules)
-        self._w = [np.full((self._n_actions, n), self._init_weight) for n in sizes]
-        # Q_j(s, ·) of a module without active features (shared, never written).
-        self._zero_q = [0.0] * self._n_actions
-        # In-episode state: s and a, set by begin_episode/step. s is stored per module as
-        # a Python list of ints (at most _PY_SUM_MAX active features) or an intp array
-        # (copied either way: the caller may reuse its buffers); see _store.
-        self._features: list[list[int] | np.ndarray] | None = None
+        # The arbitrator as kernel flags: its acting rule, its learning rule, and
+        # whether per-module obey statistics are counted.
+        self._choose_flags = kernels.TOP if self._rules.acts_by_top else 0
+        self._learn_flags = kernels.LEARN
+        if self._rules.bootstraps_on_own_greedy:
+            self._learn_flags |= kernels.OWN_GREEDY
+        if self._rules.joint_td:
+            self._learn_flags |= kernels.JOINT
+        self._record_flag = kernels.RECORD if self._rules.obey_rates else 0
+        kernels.warm_up()
+        # Every module's w_j back to back in one buffer (kernels.py's layout); self._w[j]
+        # are views of it, so the weights are only ever written in place.
+        blocks = [self._n_actions * n for n in sizes]
+        offsets = np.cumsum([0, *blocks[:-1]])
+        self._w_flat = np.full(sum(blocks), self._init_weight)
+        self._w = [
+            self._w_flat[o : o + b].reshape(self._n_actions, n)
+            for o, b, n in zip(offsets, blocks, sizes, strict=True)
+        ]
+        bias_col = [-1 if b is None else b for b in self._bias]
+        self._layout = np.array([offsets, sizes, bias_col], np.int64)
+        # Scratch of the kernels: Q_j(s, ·) per module plus their sum; greedy candidates.
+        self._q = np.zeros((len(names) + 1, self._n_actions))
+        self._ties = np.zeros(self._n_actions, np.int64)
+        self._lr = np.array([self._gamma, 0.0, float(self._normalize)])  # gamma, alpha, norm
+        # In-episode state: s (packed, kernels.pack: a copy, the caller may reuse its
+        # buffers) and a, set by begin_episode/step.
+        self._features: np.ndarray | None = None
         self._action: int | None = None
-        # Obey statistics of the current episode, per module (plain lists: cheap ++).
-        self._signal_steps = [0] * len(names)
-        self._obeyed_steps = [0] * len(names)
+        # Obey statistics of the current episode: (steps with signal, of which obeyed).
+        self._obey = np.zeros((2, len(names)), np.int64)
 
     @classmethod
     def from_config(
@@ -216,7 +214,7 @@ class QDecompositionAgent:
             )
         if not np.all(np.isfinite(arr)):
             raise QdError(f"weights for module '{name}' contain NaN or infinity")
-        self._w[j] = np.array(arr, dtype=np.float64, order="C")
+        self._w[j][...] = arr  # in place: w_j is a view of the flat buffer
 
     # ------------------------------------------------------------------ Q values
 
@@ -239,11 +237,14 @@ class QDecompositionAgent:
         Resets the episode's obey statistics. Features are range-checked here (once per
         episode, so a wrong layout fails loudly) and copied: the caller may reuse buffers.
         """
-        self._signal_steps = [0] * len(self._names)
-        self._obeyed_steps = [0] * len(self._names)
-        feats = self._checked(features)
-        action, _ = self._choose(feats, epsilon, self._rng, record=True)
-        self._features = self._store(feats)
+        self._obey[...] = 0
+        s = kernels.pack(self._checked(features))
+        action = self._choose(s, epsilon, self._rng)
+        kernels.record_and_learn(
+            self._w_flat, self._layout, s, 0, s, action, self._q, self._q[0], self._obey,
+            self._lr, self._record_flag,
+        )  # fmt: skip
+        self._features = s
         self._action = action
         return action
 
@@ -268,10 +269,15 @@ class QDecompositionAgent:
         r = self._rewards(rewards)
         if len(features) != len(self._names):
             self._copy(features)  # raises the layout error
-        next_action, next_q = self._choose(features, epsilon, self._rng, record=True)
-        if learn:
-            self._learn(r, self._bootstrap(next_q, next_action), alpha)
-        self._features = self._store(features)
+        s2 = kernels.pack(features)
+        next_action = self._choose(s2, epsilon, self._rng)
+        self._lr[1] = alpha
+        kernels.record_and_learn(
+            self._w_flat, self._layout, self._features, self._action, s2, next_action,
+            self._q, r, self._obey, self._lr,
+            self._record_flag | self._learn_flags if learn else self._record_flag,
+        )  # fmt: skip
+        self._features = s2
         self._action = next_action
         return next_action
 
@@ -284,65 +290,13 @@ class QDecompositionAgent:
             raise RuntimeError("end_episode() before begin_episode()")
         r = self._rewards(rewards)
         if learn:
-            self._learn(r, None, alpha)
+            self._lr[1] = alpha
+            kernels.record_and_learn(
+                self._w_flat, self._layout, self._features, self._action, self._features, 0,
+                self._q, r, self._obey, self._lr, self._learn_flags | kernels.TERMINAL,
+            )  # fmt: skip
         self._features = None
         self._action = None
-
-    def _learn(self, r: list[float], boot: list[float] | None, alpha: float) -> None:
-        """The TD update for (s, a) -> r, with boot = per module the bootstrap value
-        (Q_j(s', a'), or modular_q's max_b Q_j(s', b)), None at a terminal."""
-        if self._rules.joint_td:
-            arbitrators.joint_sarsa_update(
-                self._w,
-                self._features,
-                self._action,
-                r,
-                boot,
-                gamma=self._gamma,
-                alpha=alpha,
-                normalize=self._normalize,
-            )
-        else:
-            self._update(r, boot, alpha)
-
-    def _update(self, r: list[float], boot: list[float] | None, alpha: float) -> None:
-        """Sarsa(0) on every module for (s, a) -> r_j (+ γ boot_j unless terminal; boot_j =
-        Q_j(s', a'), or max_b Q_j(s', b) for modular_q):
-
-            w_j[a, idx_s] += step_j * (target_j - Q_j(s, a)),  Q_j(s, a) = w_j[a, idx_s].sum()
-
-        step_j is α, or α/‖x‖² (= α / number of active binary features) with
-        normalize_alpha, so that one update moves Q_j(s, a) a fraction α of the way to
-        its target. Bit-identical to doing it with numpy for every module: short
-        feature lists use Python floats in numpy's own summation order (_PY_SUM_MAX),
-        longer ones numpy. A module without active features in s has a zero gradient
-        and is skipped.
-        """
-        a = self._action
-        g = self._gamma
-        normalize = self._normalize
-        for j, f in enumerate(self._features):
-            n = len(f)
-            if not n:
-                continue
-            target = r[j] if boot is None else r[j] + g * boot[j]
-            step = alpha / n if normalize and n > 1 else alpha
-            row = self._w[j][a]  # a view: the update writes through to w
-            if n == 1:
-                i = f[0]
-                v = row.item(i)
-                row[i] = v + step * (target - v)
-            elif type(f) is list:
-                vals = [row.item(i) for i in f]
-                total = vals[0]
-                for v in vals[1:]:
-                    total += v
-                d = step * (target - total)
-                for i, v in zip(f, vals, strict=True):
-                    row[i] = v + d
-            else:
-                active = row[f]  # w_j[a, idx_s], gathered once
-                row[f] = active + step * (target - active.sum().item())
 
     def act(
         self, features: Features, epsilon: float, *, rng: np.random.Generator | None = None
@@ -353,8 +307,7 @@ class QDecompositionAgent:
         is evaluated does not change the training trajectory."""
         if len(features) != len(self._names):
             self._copy(features)  # raises the layout error
-        action, _ = self._choose(features, epsilon, self._rng if rng is None else rng, record=False)
-        return action
+        return self._choose(kernels.pack(features), epsilon, self._rng if rng is None else rng)
 
     def episode_obey_rates(self) -> dict[str, float]:
         """Per module: the fraction of this episode's action choices (begin_episode and
@@ -367,18 +320,14 @@ class QDecompositionAgent:
         chooses; the columns stay so that every arbitrator's logs have one schema)."""
         return {
             name: (obeyed / signal if signal else float("nan"))
-            for name, signal, obeyed in zip(
-                self._names, self._signal_steps, self._obeyed_steps, strict=True
-            )
+            for name, signal, obeyed in zip(self._names, *self._obey.tolist(), strict=True)
         }
 
     def episode_obey_counts(self) -> dict[str, tuple[int, int]]:
         """Per module: (steps with signal, of which obeyed) this episode; for pooling."""
         return {
             name: (signal, obeyed)
-            for name, signal, obeyed in zip(
-                self._names, self._signal_steps, self._obeyed_steps, strict=True
-            )
+            for name, signal, obeyed in zip(self._names, *self._obey.tolist(), strict=True)
         }
 
     # ---------------------------------------------------------------- checkpoint
@@ -395,12 +344,10 @@ class QDecompositionAgent:
             "bias_index": list(self._bias),
             "weights": self.weights,
             "rng": copy.deepcopy(self._rng.bit_generator.state),
-            "features": None
-            if self._features is None
-            else [np.array(f, dtype=np.intp) for f in self._features],
+            "features": None if self._features is None else self._unpack(self._features),
             "action": self._action,
-            "signal_steps": list(self._signal_steps),
-            "obeyed_steps": list(self._obeyed_steps),
+            "signal_steps": self._obey[0].tolist(),
+            "obeyed_steps": self._obey[1].tolist(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -441,64 +388,35 @@ class QDecompositionAgent:
         for name in self._names:
             self.set_weights(name, weights[name])
         self._rng.bit_generator.state = copy.deepcopy(rng_state)
-        self._features = None if features is None else self._store(self._checked(features))
+        if len(signal) != len(self._names) or len(obeyed) != len(self._names):
+            raise QdError("agent checkpoint has obey counts for another number of modules")
+        self._features = None if features is None else kernels.pack(self._checked(features))
         self._action = None if action is None else int(action)
-        self._signal_steps = signal
-        self._obeyed_steps = obeyed
+        self._obey[...] = (signal, obeyed)
 
     # ------------------------------------------------------------------ internals
 
-    def _choose(
-        self, feats: Features, epsilon: float, rng: np.random.Generator, record: bool
-    ) -> tuple[int, list[list[float]]]:
-        """ε-greedy arbitration in s; returns (action, per-module Q_j(s, ·) as lists).
+    def _choose(self, s: np.ndarray, epsilon: float, rng: np.random.Generator) -> int:
+        """ε-greedy arbitration in s (packed); leaves Q_j(s, ·) in self._q.
 
-        feats are only read (not kept). Q values are exactly the numpy ones (take + sum
-        per module); their total adds modules in module order, as `q` does. A module
-        without active features contributes Q_j = 0 (adding it to the total is a no-op).
+        Q values are exactly the numpy ones (take + sum per module), their total adds
+        modules with features in module order, exact float ties (common: all weights
+        start equal) are broken uniformly with one draw.
         """
-        # take() is the cheapest gather here; Q_j(s, ·) for all actions in one call.
-        qs = []
-        total = None
-        for w, f in zip(self._w, feats, strict=True):
-            if len(f):
-                q = w.take(f, axis=1).sum(axis=1).tolist()
-                # Python lists beat numpy for ~6 actions (same IEEE additions).
-                total = q if total is None else list(map(add, total, q))
-            else:
-                q = self._zero_q
-            qs.append(q)
+        k = kernels.q_values(self._w_flat, self._layout, s, self._q, self._ties, self._choose_flags)
+        if k == kernels.BAD_INDEX:
+            self._checked(self._unpack(s))  # raises the error naming the module
         if epsilon > 0.0 and rng.random() < epsilon:
-            action = int(rng.integers(self._n_actions))
-        elif self._rules.acts_by_top:
-            ties = arbitrators.top_q_candidates(qs, feats, self._n_actions)
-            action = ties[0] if len(ties) == 1 else ties[int(rng.integers(len(ties)))]
-        else:
-            values = self._zero_q if total is None else total
-            # Exact float ties are common (all weights start equal): break them uniformly.
-            best = max(values)
-            ties = [i for i, v in enumerate(values) if v == best]
-            action = ties[0] if len(ties) == 1 else ties[int(rng.integers(len(ties)))]
-        if record and self._rules.obey_rates:
-            for j, (f, b, q_j) in enumerate(zip(feats, self._bias, qs, strict=True)):
-                # Unique indices: more than one active, or one that is not the bias.
-                n = len(f)
-                if n > 1 or (n == 1 and f[0] != b):
-                    self._signal_steps[j] += 1
-                    if q_j[action] == max(q_j):
-                        self._obeyed_steps[j] += 1
-        return action, qs
+            return int(rng.integers(self._n_actions))
+        return self._ties.item(0) if k == 1 else self._ties.item(int(rng.integers(k)))
 
-    def _store(self, features: Features) -> list[list[int] | np.ndarray]:
-        """A copy of s for the next update: short index lists as Python ints, longer
-        ones as intp arrays (numpy's native index type)."""
-        out: list[list[int] | np.ndarray] = []
-        for f in features:
-            if len(f) <= _PY_SUM_MAX:
-                out.append([int(i) for i in f] if type(f) is list else f.tolist())
-            else:
-                out.append(np.array(f, dtype=np.intp))
-        return out
+    def _unpack(self, s: np.ndarray) -> list[np.ndarray]:
+        """kernels.pack's inverse: per-module intp index arrays."""
+        m = len(self._names)
+        ends = np.cumsum(s[:m]) + m
+        return [
+            s[e - n : e].astype(np.intp) for n, e in zip(s[:m].tolist(), ends.tolist(), strict=True)
+        ]
 
     def _copy(self, features: Features) -> list[np.ndarray]:
         # Copy (and make intp, numpy's native index type): the caller may reuse buffers,
@@ -520,10 +438,8 @@ class QDecompositionAgent:
                 raise QdError(f"module '{name}': repeated active index in {f.tolist()}")
         return feats
 
-    def _rewards(self, rewards: np.ndarray) -> list[float]:
-        if type(rewards) is list and len(rewards) == len(self._names):
-            return [float(x) for x in rewards]
-        r = np.asarray(rewards, dtype=np.float64).tolist()
-        if not isinstance(r, list) or len(r) != len(self._names):
+    def _rewards(self, rewards: np.ndarray) -> np.ndarray:
+        r = np.asarray(rewards, dtype=np.float64)
+        if r.shape != (len(self._names),):
             raise QdError(f"expected {len(self._names)} module rewards, got {rewards!r}")
         return r

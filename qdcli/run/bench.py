@@ -2,6 +2,9 @@
 
 (a) a bare engine loop: random actions, frameskip, the same buffers and pinning;
 (b) the game session plus all five modules' features and rewards (random actions);
+(s) where a training step's time goes: the same per-step calls as the training loop
+    (engine, observation, step events, rewards, features, the agent's choose + update),
+    each timed apart (median microseconds per step);
 (c) the full training loop (agent choosing and learning, episode logging), compared with
     a bare engine loop replaying exactly the episodes and actions (c) played. The engine's
     cost per step depends on what is on screen, and a learning agent does not play like
@@ -24,7 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from qdcli.agent.modules import build_modules, step_events
+from qdcli.agent.modules import build_modules, features_of, step_events
+from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.config import MODULE_NAMES, Config, DistanceGrid
 from qdcli.errors import QdError
 from qdcli.world import engine
@@ -99,6 +103,67 @@ def bench_session(cfg: Config, map_name: str, steps: int, core: int) -> tuple[fl
                     m.reset(obs)
         dt = time.perf_counter() - t0
     return steps / dt, statistics.median(costs) / 1000
+
+
+STAGES = ("engine", "observe", "events", "rewards", "features", "agent")
+
+
+def bench_stages(cfg: Config, map_name: str, steps: int, core: int) -> dict[str, float]:
+    """Median µs per step of each stage of a training step (STAGES), on all five
+    modules with the training phase's learning and exploration rates at step 0."""
+    from qdcli.run.plan import method_phases
+
+    phase = method_phases(cfg, "train")[0]
+    modules = build_modules(cfg.modules, phase.modules, cfg.game.fov, phase.bias)
+    agent = QDecompositionAgent.from_config(
+        cfg.agent,
+        [m.name for m in modules],
+        [m.n_features for m in modules],
+        len(cfg.game.actions),
+        bias_index=[m.layout.bias_index for m in modules],
+        rng=np.random.default_rng(0),
+    )
+    alpha, epsilon = phase.alpha.start, phase.epsilon.start
+    attack = cfg.game.actions.index("ATTACK")
+    n = len(cfg.game.actions)
+    onehot = [[i == a for i in range(n)] for a in range(n)]
+    clock = time.perf_counter_ns
+    times: dict[str, list[int]] = {name: [] for name in STAGES}
+    engine_t, observe_t, events_t = times["engine"], times["observe"], times["events"]
+    rewards_t, features_t, agent_t = times["rewards"], times["features"], times["agent"]
+    with GameSession(cfg.maps[map_name], cfg.game, rays=_rays(cfg), core=core) as s:
+        game, episode = s.game, 0
+        while len(engine_t) < steps:
+            obs = s.new_episode(episode)
+            episode += 1
+            for m in modules:
+                m.reset(obs)
+            a = agent.begin_episode(features_of(modules, obs), epsilon)
+            while not obs.done and len(engine_t) < steps:
+                t0 = clock()
+                game.make_action(onehot[a], cfg.game.frameskip)
+                t1 = clock()
+                obs2 = s.observe()
+                t2 = clock()
+                ev = step_events(obs, obs2, a, attack)
+                t3 = clock()
+                rewards = [m.reward(obs, obs2, ev) for m in modules]
+                t4 = clock()
+                feats = features_of(modules, obs2)
+                t5 = clock()
+                if obs2.done:
+                    agent.end_episode(rewards, alpha=alpha)
+                else:
+                    a = agent.step(rewards, feats, alpha=alpha, epsilon=epsilon)
+                t6 = clock()
+                engine_t.append(t1 - t0)
+                observe_t.append(t2 - t1)
+                events_t.append(t3 - t2)
+                rewards_t.append(t4 - t3)
+                features_t.append(t5 - t4)
+                agent_t.append(t6 - t5)
+                obs = obs2
+    return {name: round(statistics.median(t) / 1000, 2) for name, t in times.items()}
 
 
 class _RecordingSession(GameSession):
@@ -190,6 +255,7 @@ def run_bench(
         loop, us = bench_session(cfg, map_name, steps, core)
         train, episodes = _train_recorded(cfg, map_name, steps, core)
         replay = _replay_rate(cfg, map_name, episodes, core)
+        stages = bench_stages(cfg, map_name, steps, core)
     finally:
         os.sched_setaffinity(0, before)
     return {
@@ -202,6 +268,9 @@ def run_bench(
         "train_steps_per_s": round(train, 1),
         "engine_same_actions_steps_per_s": round(replay, 1),
         "train_ratio": round(train / replay, 3),
+        # Median µs per training step by stage (bench_stages); "own" = all but the engine.
+        **{f"stage_{name}_us": us for name, us in stages.items()},
+        "stage_own_us": round(sum(us for name, us in stages.items() if name != "engine"), 2),
     }
 
 

@@ -173,7 +173,7 @@ class GameSession:
                 f"engine crashed starting an episode on {self.map.name}: {err}"
             ) from None
         self._step = 0
-        return self._observe()
+        return self.observe()
 
     def step(self, action: int) -> Observation:
         """Hold button `action` for `frameskip` tics and observe the result."""
@@ -183,7 +183,7 @@ class GameSession:
         except vzd.ViZDoomErrorException as err:
             raise EngineCrash(f"engine crashed on {self.map.name}: {err}") from None
         self._step += 1
-        return self._observe()
+        return self.observe()
 
     def episode_tic(self) -> int:
         """Tics played in the current episode (the engine's episode time)."""
@@ -195,9 +195,11 @@ class GameSession:
         state = self.game.get_state()
         return None if state is None else state.screen_buffer
 
-    def _observe(self) -> Observation:
-        # Per step: one get_state, one list of game variables (this
-        # runs ~3000 times a second; see `qd bench`'s stage timings).
+    def observe(self) -> Observation:
+        """The observation of the current engine state: what step() returns after its
+        action (public for `qd bench`, which times it apart from the engine's step)."""
+        # Per step: one get_state, one list of game variables (this runs ~3000 times a
+        # second; see `qd bench`'s stage timings).
         g = self._game
         if g.is_episode_finished():
             return self._terminal(self._end_reason())
