@@ -454,6 +454,6 @@ def test_summary_ranks_runs_by_mean_probability_of_improvement(tmp_path):
     # P(a > b) = 1, P(a > c) = 6/9 (100 loses to all three of c), P(b > c) = 0.
     assert rows["p_beats_others"].tolist() == pytest.approx([(1 + 6 / 9) / 2, 0.0, (3 / 9 + 1) / 2])
     assert rows["rank"].tolist() == [1, 3, 2]
-    assert rows["arbitrator"].tolist() == ["q_decomposition", "q_decomposition", "top_q"]
+    assert rows["agent"].tolist() == ["q_decomposition", "q_decomposition", "top_q"]
     md = summary.render_markdown(rows, pairs)
     assert "| top_q | 0.67 | 2 |" in md

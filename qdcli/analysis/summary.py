@@ -10,8 +10,9 @@ evaluations are on that module's own map.
 Ranking: among the rows evaluated on the same map(s), each row's `p_beats_others` is
 its mean probability of improvement over every other such row (P(X > Y) where it is X,
 1 - P(X > Y) where it is Y), and `rank` orders rows by it (1 = best; equal values share
-the better rank). Each row also names the arbitrator its run's config used, so
-`experiments/arbitrators.toml`'s summary ranks the arbitrators.
+the better rank). Each row also names its `agent`: the arbitrator of its run's config
+(`experiments/arbitrators.toml`'s summary ranks the arbitrators), or a baseline's
+algorithm and observations (`qd baseline`, e.g. ppo-features).
 
 `summarize` returns plain DataFrames; `render_*` turn them into a rich table, CSV or
 Markdown text. Nothing here prints.
@@ -77,7 +78,8 @@ def _row(run, phase, evals, episodes, ci, n_boot, seed) -> dict:
         "run": run.name,
         "label": run_label(run),
         "method": run.method,
-        "arbitrator": run.config.get("agent", {}).get("arbitrator", "q_decomposition"),
+        "agent": run.meta.get("agent")
+        or run.config.get("agent", {}).get("arbitrator", "q_decomposition"),
         "phase": phase,
         "eval_map": ", ".join(sorted(evals["map"].unique())),
         "seeds": int(len(x)),
@@ -180,7 +182,7 @@ def display_rows(rows: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
     """Human-readable header and cells (CIs as 'mean [lo, hi]')."""
     header = ["run", "method", "seeds", "steps/seed", "eval map", "final mean [95% CI]",
               "IQM [95% CI]", "max", "best seed", "obey " + "/".join(MODULE_NAMES),
-              "episodes", "arbitrator", "P(> others)", "rank"]  # fmt: skip
+              "episodes", "agent", "P(> others)", "rank"]  # fmt: skip
     cells = []
     for _, r in rows.iterrows():
         label = _label(r)
@@ -197,7 +199,7 @@ def display_rows(rows: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
                 str(r["best_seed"]),
                 "/".join(_num(r[c], 2) for c in OBEY),
                 f"{r['episodes']:,}",
-                r["arbitrator"],
+                r["agent"],
                 _num(r["p_beats_others"], 2),
                 "-" if pd.isna(r["rank"]) else str(r["rank"]),
             ]
@@ -214,7 +216,7 @@ def display_pairs(pairs: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
 # The terminal gets two narrower tables instead of one too wide for 80 columns.
 _SCORE_COLUMNS = ("run", "seeds", "steps/seed", "eval map", "final mean [95% CI]",
                   "IQM [95% CI]", "max", "best seed", "P(> others)", "rank")  # fmt: skip
-_BEHAVIOUR_COLUMNS = ("run", "method", "arbitrator", "obey " + "/".join(MODULE_NAMES), "episodes")
+_BEHAVIOUR_COLUMNS = ("run", "method", "agent", "obey " + "/".join(MODULE_NAMES), "episodes")
 
 
 def render_tables(rows: pd.DataFrame, pairs: pd.DataFrame) -> list[Table]:

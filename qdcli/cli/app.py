@@ -12,6 +12,7 @@ import typer
 from typer.core import TyperGroup
 
 from qdcli import __version__
+from qdcli.cli.baseline import register as register_baseline
 from qdcli.cli.config import config_app
 from qdcli.cli.experiment import register as register_experiment
 from qdcli.cli.init import register as register_init
@@ -68,6 +69,7 @@ register_init(app)
 app.add_typer(maps_app, name="maps")
 app.add_typer(config_app, name="config")
 register_training(app)
+register_baseline(app)
 register_plot(app)
 register_video(app)
 
