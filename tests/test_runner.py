@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 
 from qdcli.agent.weights import load_weights
 from qdcli.cli.app import app
+from qdcli.run.events import read_events
 from qdcli.run.logs import read_run
 
 QUICK = "experiments/quick.toml"
@@ -352,8 +353,8 @@ def test_an_engine_crash_restarts_the_game_from_the_last_checkpoint(tmp_path):
     os.kill(engines[0], signal.SIGKILL)
     _, err = proc.communicate(timeout=180)
     assert proc.returncode == 0, err
-    events = (tmp_path / "crash" / "seed=0" / "events.log").read_text()
-    assert "engine crash" in events and "restart 1" in events
+    events = read_events(tmp_path / "crash" / "seed=0")
+    assert any("engine crash" in e and "restart 1" in e for e in events), events
     assert_same_run(reference, tmp_path / "crash")
 
 

@@ -56,7 +56,6 @@ import os
 import queue
 import signal
 import socket
-import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -66,6 +65,7 @@ from pathlib import Path
 from qdcli.errors import QdError
 from qdcli.run.checkpoint import checkpoint_path, load_checkpoint
 from qdcli.run.cores import available_cores, claim_core, core_slot
+from qdcli.run.events import append_event
 from qdcli.run.logs import seed_dir
 from qdcli.run.progress import Progress
 from qdcli.run.seed_loop import run_seed
@@ -163,19 +163,13 @@ def _note_start(task: Task, core: int | None) -> None:
         return
     where = f"on {socket.gethostname()} pid {os.getpid()} core {core}"
     if ckpt is None:
-        _event(folder, f"starting {where}")
+        append_event(folder, f"starting {where}")
     else:
-        _event(
+        append_event(
             folder,
             f"resuming from checkpoint at step {ckpt.total_step} "
             f"(phase {ckpt.phase_index}, episode {ckpt.episode}) {where}",
         )
-
-
-def _event(folder: Path, text: str) -> None:
-    folder.mkdir(parents=True, exist_ok=True)
-    with open(folder / "events.log", "a") as f:
-        f.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {text}\n")
 
 
 def _absolute(task: Task) -> Task:
@@ -224,7 +218,7 @@ def _run_local(tasks, workers: int, on_progress) -> None:
             break
         for t in died:
             if isinstance(t, SeedTask):
-                _event(
+                append_event(
                     seed_dir(t.run_dir, t.seed),
                     f"a worker process died (pool restart {restarts}); resubmitting",
                 )
@@ -315,7 +309,7 @@ def _ray_work(task: Task, sink) -> None:
         )
     with core_slot() as core:
         if core is None and isinstance(task, SeedTask):
-            _event(seed_dir(task.run_dir, task.seed), "no free core slot: running unpinned")
+            append_event(seed_dir(task.run_dir, task.seed), "no free core slot: running unpinned")
         try:
             _run_one(task, core, sink.put.remote)
         except QdError:

@@ -27,17 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
+from qdcli.agent.build import build_agent
 from qdcli.agent.modules import build_modules, features_of, step_events
-from qdcli.agent.qdecomposition import QDecompositionAgent
-from qdcli.config import MODULE_NAMES, Config, DistanceGrid
+from qdcli.config import MODULE_NAMES, Config
 from qdcli.errors import QdError
 from qdcli.world import engine
-from qdcli.world.session import GameSession, RaySpec, resolve_wad
-
-
-def _rays(cfg: Config) -> RaySpec | None:
-    grid = cfg.modules["exploration"].grid
-    return RaySpec.from_grid(grid) if isinstance(grid, DistanceGrid) else None
+from qdcli.world.session import GameSession, resolve_wad
 
 
 def _bare_game(cfg: Config, map_name: str, core: int):
@@ -82,7 +77,7 @@ def bench_session(cfg: Config, map_name: str, steps: int, core: int) -> tuple[fl
     rng = np.random.default_rng(0)
     n = len(cfg.game.actions)
     costs = []
-    with GameSession(cfg.maps[map_name], cfg.game, rays=_rays(cfg), core=core) as s:
+    with GameSession.from_config(cfg, cfg.maps[map_name], core=core) as s:
         obs = s.new_episode(1)
         for m in modules:
             m.reset(obs)
@@ -115,14 +110,7 @@ def bench_stages(cfg: Config, map_name: str, steps: int, core: int) -> dict[str,
 
     phase = method_phases(cfg, "train")[0]
     modules = build_modules(cfg.modules, phase.modules, cfg.game.fov, phase.bias)
-    agent = QDecompositionAgent.from_config(
-        cfg.agent,
-        [m.name for m in modules],
-        [m.n_features for m in modules],
-        len(cfg.game.actions),
-        bias_index=[m.layout.bias_index for m in modules],
-        rng=np.random.default_rng(0),
-    )
+    agent = build_agent(cfg, modules, np.random.default_rng(0))
     alpha, epsilon = phase.alpha.start, phase.epsilon.start
     attack = cfg.game.actions.index("ATTACK")
     n = len(cfg.game.actions)
@@ -131,7 +119,7 @@ def bench_stages(cfg: Config, map_name: str, steps: int, core: int) -> dict[str,
     times: dict[str, list[int]] = {name: [] for name in STAGES}
     engine_t, observe_t, events_t = times["engine"], times["observe"], times["events"]
     rewards_t, features_t, agent_t = times["rewards"], times["features"], times["agent"]
-    with GameSession(cfg.maps[map_name], cfg.game, rays=_rays(cfg), core=core) as s:
+    with GameSession.from_config(cfg, cfg.maps[map_name], core=core) as s:
         game, episode = s.game, 0
         while len(engine_t) < steps:
             obs = s.new_episode(episode)
@@ -206,7 +194,7 @@ def _train_recorded(cfg: Config, map_name: str, steps: int, core: int):
     sessions: list[_RecordingSession] = []
 
     def factory(*args, **kwargs) -> _RecordingSession:
-        sessions.append(_RecordingSession(*args, **kwargs))
+        sessions.append(_RecordingSession.from_config(*args, **kwargs))
         return sessions[-1]
 
     with tempfile.TemporaryDirectory() as tmp:

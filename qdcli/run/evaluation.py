@@ -1,80 +1,155 @@
-"""`qd evaluate`: frozen weights from a file, N episodes on one map, one seed's evals log."""
+"""Frozen-weights evaluation: the episodes of one evaluation point and their log rows.
+
+Training's periodic evaluations (seed_loop) and `qd evaluate` (`run_evaluation`: the
+combined agent of a weights file, N episodes on one map) both play through
+`evaluate_agent`, so both write the same evals rows from the same episode seeds.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
 import numpy as np
 
-from qdcli.agent.modules import Module, build_modules
+from qdcli.agent.build import build_agent, weights_file_modules
+from qdcli.agent.modules import Module
 from qdcli.agent.qdecomposition import QDecompositionAgent
-from qdcli.agent.weights import load_init_weights, load_weights
-from qdcli.config import MODULE_NAMES, Config, DistanceGrid
-from qdcli.errors import QdError
+from qdcli.config import Config
 from qdcli.run.episode import play_episode
 from qdcli.run.logs import EVALS, log_path, write_log
 from qdcli.run.progress import Progress, ProgressFn
 from qdcli.run.tasks import EvalTask
-from qdcli.world.session import GameSession, RaySpec, episode_seed
+from qdcli.world.session import GameSession, episode_seed
+
+SessionFactory = Callable[..., GameSession]  # GameSession.from_config's signature
 
 
-def run_evaluation(task: EvalTask, progress: ProgressFn | None = None) -> None:
-    """Evaluate the combined agent of a weights file; writes seed=<k>/evals.parquet.
+@dataclass(frozen=True)
+class EvalPoint:
+    """Which evaluation the rows belong to: the key columns of an evals row."""
 
-    A pretrain run's weights are converted exactly as `finetune` converts them (each
-    module's bias column dropped when the finetune method has no bias), so the
-    "pretrained only" line is the finetune runs' starting point.
+    run: str
+    method: str
+    seed: int
+    phase: str
+    eval_index: int
+    train_step: int
+
+
+def eval_rng(seed: int, phase_index: int, eval_index: int) -> np.random.Generator:
+    """The generator of one evaluation point (ε draws, ties): a pure function of where
+    it is, so a resumed run evaluates exactly as an uninterrupted one."""
+    return np.random.default_rng([seed, phase_index, eval_index, 0xE7A1])
+
+
+def evaluate_agent(
+    session: Callable[[], GameSession],
+    modules: list[Module],
+    agent: QDecompositionAgent,
+    attack: int,
+    point: EvalPoint,
+    *,
+    episodes: int,
+    epsilon: float,
+    rng: np.random.Generator,
+    record_dir: Path | None = None,
+    on_episode: Callable[[int, dict], None] | None = None,
+) -> list[dict]:
+    """Play `episodes` frozen-weights episodes; returns their evals rows.
+
+    The engine seeds depend only on (seed, episode index): every evaluation point plays
+    the same episodes, so curves compare like with like. session: opens (or returns the
+    open) session of the evaluation map, called only when there is an episode to play.
+    record_dir: each episode's demo and trace land there (`qd evaluate --record`).
     """
+    rows = []
+    for i in range(episodes):
+        record = None
+        if record_dir is not None:
+            record_dir.mkdir(parents=True, exist_ok=True)
+            record = record_dir / f"seed{point.seed}-ep{i}.lmp"
+        result = play_episode(
+            session(),
+            modules,
+            agent,
+            attack,
+            seed=episode_seed(point.seed, "eval", i),
+            epsilon=epsilon,
+            rng=rng,
+            record=record,
+        )
+        rows.append(
+            {
+                "run": point.run,
+                "method": point.method,
+                "seed": point.seed,
+                "phase": point.phase,
+                "eval_index": point.eval_index,
+                "train_step": point.train_step,
+                "eval_episode": i,
+                **result,
+            }
+        )
+        if on_episode is not None:
+            on_episode(i, result)
+    return rows
+
+
+def frozen_agent(
+    cfg: Config, modules: list[Module], weights: Path | list[np.ndarray], seed: int
+) -> QDecompositionAgent:
+    """An agent of `modules` holding `weights` (a weights file, or one matrix per module
+    in the modules' layouts), for frozen play."""
+    return build_agent(cfg, modules, np.random.default_rng([seed, 0xE7A1]), weights)
+
+
+def weights_file_agent(
+    cfg: Config, weights: Path, seed: int
+) -> tuple[list[Module], QDecompositionAgent]:
+    """The combined agent of a weights file, converted exactly as `finetune` converts it
+    (each module's bias column dropped when the finetune method has no bias), so the
+    "pretrained only" line is the finetune runs' starting point. Refuses a missing,
+    corrupt or incompatible file with one line."""
+    modules = weights_file_modules(cfg, weights, cfg.methods["finetune"].bias)
+    return modules, frozen_agent(cfg, modules, weights, seed)
+
+
+def run_evaluation(
+    task: EvalTask,
+    progress: ProgressFn | None = None,
+    *,
+    session_factory: SessionFactory = GameSession.from_config,
+) -> None:
+    """Evaluate the combined agent of a weights file; writes seed=<k>/evals.parquet."""
     progress = progress or (lambda p: None)
     cfg = task.config
     out = log_path(task.run_dir, task.seed, EVALS)
     if out.exists():
         progress(Progress(task.seed, "evaluate", task.episodes, task.episodes, 0, done=True))
         return
-    bias = cfg.methods["finetune"].bias
-    file_modules = tuple(m for m in MODULE_NAMES if m in load_weights(task.weights).modules)
-    modules = build_modules(cfg.modules, file_modules, cfg.game.fov, bias)
-    agent = frozen_agent(cfg, modules, load_init_weights(task.weights, cfg, modules), task.seed)
-    rng = np.random.default_rng([task.seed, 0, 0, 0xE7A1])
-    attack = cfg.game.actions.index("ATTACK")
-    rays = cfg.modules["exploration"].grid
-    rows = []
-    with GameSession(
-        task.map,
-        cfg.game,
-        core=task.core,
-        rays=RaySpec.from_grid(rays) if isinstance(rays, DistanceGrid) else None,
-    ) as session:
-        for i in range(task.episodes):
-            record = None
-            if task.record_dir is not None:
-                task.record_dir.mkdir(parents=True, exist_ok=True)
-                record = task.record_dir / f"seed{task.seed}-ep{i}.lmp"
-            result = play_episode(
-                session,
-                modules,
-                agent,
-                attack,
-                seed=episode_seed(task.seed, "eval", i),
-                epsilon=task.epsilon,
-                rng=rng,
-                record=record,
-            )
-            rows.append(
-                {
-                    "run": task.run,
-                    "method": "evaluate",
-                    "seed": task.seed,
-                    "phase": "evaluate",
-                    "eval_index": 0,
-                    "train_step": 0,
-                    "eval_episode": i,
-                    **result,
-                }
-            )
-            progress(
-                Progress(
-                    task.seed, "evaluate", i + 1, task.episodes, i + 1, last_score=result["score"]
-                )
-            )
+    modules, agent = weights_file_agent(cfg, task.weights, task.seed)
+    point = EvalPoint(task.run, "evaluate", task.seed, "evaluate", 0, 0)
+
+    def report(i: int, result: dict) -> None:
+        progress(
+            Progress(task.seed, "evaluate", i + 1, task.episodes, i + 1, last_score=result["score"])
+        )
+
+    with session_factory(cfg, task.map, core=task.core) as session:
+        rows = evaluate_agent(
+            lambda: session,
+            modules,
+            agent,
+            cfg.game.actions.index("ATTACK"),
+            point,
+            episodes=task.episodes,
+            epsilon=task.epsilon,
+            rng=eval_rng(task.seed, 0, 0),
+            record_dir=task.record_dir,
+            on_episode=report,
+        )
     write_log(out, rows, EVALS)
     progress(
         Progress(
@@ -89,35 +164,6 @@ def run_evaluation(task: EvalTask, progress: ProgressFn | None = None) -> None:
     )
 
 
-def frozen_agent(
-    cfg: Config, modules: list[Module], weights: list[np.ndarray], seed: int
-) -> QDecompositionAgent:
-    """An agent of `modules` holding `weights` (in the modules' layouts), for frozen play."""
-    agent = QDecompositionAgent(
-        [m.name for m in modules],
-        [m.n_features for m in modules],
-        len(cfg.game.actions),
-        gamma=cfg.agent.gamma,
-        init_weight=cfg.agent.init_weight,
-        bias_index=[m.layout.bias_index for m in modules],
-        rng=np.random.default_rng([seed, 0xE7A1]),
-        arbitrator=cfg.agent.arbitrator,
-    )
-    for m, w in zip(modules, weights, strict=True):
-        agent.set_weights(m.name, w)
-    return agent
-
-
 def check_eval_task(task: EvalTask) -> None:
     """Refuse a missing, corrupt or incompatible weights file before anything runs."""
-    cfg = task.config
-    file = load_weights(task.weights)
-    if not file.modules:
-        raise QdError(f"{task.weights}: holds no module weights")
-    modules = build_modules(
-        cfg.modules,
-        tuple(m for m in MODULE_NAMES if m in file.modules),
-        cfg.game.fov,
-        cfg.methods["finetune"].bias,
-    )
-    load_init_weights(task.weights, cfg, modules)
+    weights_file_agent(task.config, task.weights, task.seed)

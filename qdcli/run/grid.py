@@ -31,7 +31,7 @@ from qdcli.run.plan import (
     read_run_toml,
     stored_form,
 )
-from qdcli.run.tasks import EvalTask
+from qdcli.run.tasks import EvalTask, evals_due
 
 SEED_STATES = ("done", "running", "missing")
 
@@ -106,14 +106,6 @@ def load_grid_config(path: Path) -> Config:
     if cfg.experiment is None:
         raise QdError(f"{path}: has no [experiment] section (see experiments/thesis.toml)")
     return cfg
-
-
-def _evals_per_phase(steps: int, every: int) -> int:
-    """Evaluations of one phase: before training, every `every` steps, and at the end
-    (as seed_loop._Seed._evals_due counts them)."""
-    if every <= 0:
-        return 2
-    return 1 + steps // every + (1 if steps % every else 0)
 
 
 def _order(runs: list[ExperimentRun]) -> list[ExperimentRun]:
@@ -198,7 +190,7 @@ def plan_grid(path: Path, results: Path, overrides: Overrides = Overrides()) -> 
                 tuple(range(n_seeds)),
                 spec.from_run,
                 sum(p.steps for p in phases),
-                sum(_evals_per_phase(p.steps, ev.every) for p in phases) * ev.episodes,
+                sum(evals_due(p.steps, p.steps, ev.every) for p in phases) * ev.episodes,
             )
         )
     by_name = {r.name: r for r in runs}

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from qdcli.agent import schedules
+from qdcli.agent.build import build_agent
 from qdcli.agent.modules import NO_EVENTS, Module, build_modules, features_of, step_events
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.agent.weights import (
@@ -28,15 +29,30 @@ from qdcli.agent.weights import (
     transfer_weights,
 )
 from qdcli.agent.weights import save_weights as write_weights_file
-from qdcli.config import MODULE_NAMES, DistanceGrid
+from qdcli.config import MODULE_NAMES
 from qdcli.errors import EngineCrash, QdError
 from qdcli.run.checkpoint import Checkpoint, checkpoint_path, load_checkpoint, save_checkpoint
-from qdcli.run.episode import EpisodeTally, explorer_module, play_episode
-from qdcli.run.evaluation import frozen_agent, run_evaluation
+from qdcli.run.episode import EpisodeTally, explorer_module
+from qdcli.run.evaluation import (
+    EvalPoint,
+    SessionFactory,
+    eval_rng,
+    evaluate_agent,
+    frozen_agent,
+    run_evaluation,
+)
+from qdcli.run.events import append_event
 from qdcli.run.logs import EPISODES, EVALS, log_path, read_log, seed_dir, write_log
 from qdcli.run.progress import Progress, ProgressFn
-from qdcli.run.tasks import EvalTask, Phase, SeedTask, map_for_episode, total_steps
-from qdcli.world.session import GameSession, RaySpec, episode_seed
+from qdcli.run.tasks import (
+    EvalTask,
+    Phase,
+    SeedTask,
+    evals_due,
+    map_for_episode,
+    total_steps,
+)
+from qdcli.world.session import GameSession, episode_seed
 
 MAX_ENGINE_RESTARTS = 3
 
@@ -67,7 +83,7 @@ class _Seed:
     """Runs one SeedTask; sessions and modules live here, state in `_SeedState`."""
 
     def __init__(
-        self, task: SeedTask, progress: ProgressFn | None, session_factory=GameSession
+        self, task: SeedTask, progress: ProgressFn | None, session_factory: SessionFactory
     ) -> None:
         self.task = task
         self.session_factory = session_factory
@@ -85,13 +101,9 @@ class _Seed:
     def session(self, map_name: str) -> GameSession:
         if map_name not in self.sessions:
             self.sessions[map_name] = self.session_factory(
-                self.cfg.maps[map_name], self.cfg.game, rays=self._rays(), core=self.task.core
+                self.cfg, self.cfg.maps[map_name], core=self.task.core
             )
         return self.sessions[map_name]
-
-    def _rays(self) -> RaySpec | None:
-        grid = self.cfg.modules["exploration"].grid
-        return RaySpec.from_grid(grid) if isinstance(grid, DistanceGrid) else None
 
     def close(self) -> None:
         for s in self.sessions.values():
@@ -139,7 +151,7 @@ class _Seed:
             except EngineCrash as err:
                 self.close()
                 self.restarts += 1
-                _append_event(
+                append_event(
                     self.dir,
                     f"engine crash ({err}); restart {self.restarts} from the last checkpoint",
                 )
@@ -173,25 +185,14 @@ class _Seed:
         self._report(st, done=True)
 
     def _agent(self, phase: Phase, modules: list[Module], st: _SeedState) -> QDecompositionAgent:
-        agent = QDecompositionAgent(
-            [m.name for m in modules],
-            [m.n_features for m in modules],
-            len(self.cfg.game.actions),
-            gamma=self.cfg.agent.gamma,
-            init_weight=self.cfg.agent.init_weight,
-            bias_index=[m.layout.bias_index for m in modules],
-            normalize_alpha=self.cfg.agent.normalize_alpha,
-            rng=np.random.default_rng([self.task.seed, st.phase_index, 0xA6E]),
-            arbitrator=self.cfg.agent.arbitrator,
-        )
+        """The phase's agent: from the checkpoint when resuming mid-phase, else fresh
+        (from the phase's initial weights, if any)."""
+        rng = np.random.default_rng([self.task.seed, st.phase_index, 0xA6E])
         if st.agent is not None:
+            agent = build_agent(self.cfg, modules, rng)
             agent.load_state_dict(st.agent)
-        elif phase.init_weights is not None:
-            for m, w in zip(
-                modules, load_init_weights(phase.init_weights, self.cfg, modules), strict=True
-            ):
-                agent.set_weights(m.name, w)
-        return agent
+            return agent
+        return build_agent(self.cfg, modules, rng, init_weights=phase.init_weights)
 
     def _train_phase(
         self, phase: Phase, modules: list[Module], agent: QDecompositionAgent, st: _SeedState
@@ -211,18 +212,8 @@ class _Seed:
                 self.save_state(st, agent)
                 next_ckpt = (st.phase_step // ckpt_every + 1) * ckpt_every
         # A final evaluation at the end of the phase, unless one just ran there.
-        if self._evals_due(phase, st.phase_step, every) > st.eval_index:
+        if evals_due(phase.steps, st.phase_step, every) > st.eval_index:
             self._evaluate(phase, agent, st)
-
-    def _evals_due(self, phase: Phase, step: int, every: int) -> int:
-        """How many evaluations should have run by `step`: one at 0, one per `every`
-        steps, and one at the end of the phase."""
-        if every <= 0:
-            return 1 + (step >= phase.steps)
-        n = 1 + step // every
-        if step >= phase.steps and phase.steps % every:
-            n += 1
-        return n
 
     def _train_episode(
         self,
@@ -315,36 +306,23 @@ class _Seed:
         return evaluated
 
     def _evaluate(self, phase: Phase, agent: QDecompositionAgent, st: _SeedState) -> None:
-        """Frozen weights, `eval_episodes` episodes on the phase's evaluation map. The
-        engine seeds depend only on (seed, episode index): every evaluation point plays
-        the same episodes, so curves compare like with like. Its own module instances,
-        since an evaluation may run in the middle of a training episode."""
+        """Frozen weights, `eval_episodes` episodes on the phase's evaluation map. Its
+        own module instances, since an evaluation may run in the middle of a training
+        episode."""
         modules, player = self._evaluated_agent(phase, agent)
-        rng = np.random.default_rng([self.task.seed, st.phase_index, st.eval_index, 0xE7A1])
-        scores = []
-        for i in range(self.task.eval_episodes):
-            result = play_episode(
-                self.session(phase.eval_map),
-                modules,
-                player,
-                self.attack,
-                seed=episode_seed(self.task.seed, "eval", i),
-                epsilon=self.task.eval_epsilon,
-                rng=rng,
-            )
-            scores.append(result["score"])
-            st.eval_rows.append(
-                {
-                    "run": self.task.run,
-                    "method": self.task.method,
-                    "seed": self.task.seed,
-                    "phase": phase.name,
-                    "eval_index": st.eval_index,
-                    "train_step": st.phase_step,
-                    "eval_episode": i,
-                    **result,
-                }
-            )
+        t = self.task
+        rows = evaluate_agent(
+            lambda: self.session(phase.eval_map),
+            modules,
+            player,
+            self.attack,
+            EvalPoint(t.run, t.method, t.seed, phase.name, st.eval_index, st.phase_step),
+            episodes=t.eval_episodes,
+            epsilon=t.eval_epsilon,
+            rng=eval_rng(t.seed, st.phase_index, st.eval_index),
+        )
+        st.eval_rows.extend(rows)
+        scores = [r["score"] for r in rows]
         st.eval_index += 1
         self._report(st, phase=phase, last_eval=float(np.mean(scores)) if scores else None)
 
@@ -430,28 +408,21 @@ class _Seed:
 
 
 def run_seed(
-    task: SeedTask | EvalTask, progress: ProgressFn | None = None, *, session_factory=GameSession
+    task: SeedTask | EvalTask,
+    progress: ProgressFn | None = None,
+    *,
+    session_factory: SessionFactory = GameSession.from_config,
 ) -> None:
     """Run (or resume) one seed to completion. Raises QdError on unrecoverable input.
 
-    session_factory: what opens a map (GameSession's signature); `qd bench` passes one
-    that also records the actions and the time spent in the engine.
+    session_factory: what opens a map (`GameSession.from_config`'s signature); `qd
+    bench` passes one that also records the actions and the time spent in the engine.
     """
     if isinstance(task, EvalTask):
-        run_evaluation(task, progress)
+        run_evaluation(task, progress, session_factory=session_factory)
     else:
         _Seed(task, progress, session_factory).run()
 
 
-def seed_finished(run_dir: Path, seed: int) -> bool:
-    ckpt = load_checkpoint(checkpoint_path(seed_dir(run_dir, seed)))
-    return bool(ckpt and ckpt.done)
-
-
 def _read_rows(path: Path) -> list[dict]:
     return read_log(path) if path.exists() else []
-
-
-def _append_event(folder: Path, text: str) -> None:
-    with open(folder / "events.log", "a") as f:
-        f.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {text}\n")

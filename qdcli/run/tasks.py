@@ -71,6 +71,18 @@ def total_steps(task: SeedTask) -> int:
     return sum(p.steps for p in task.phases)
 
 
+def evals_due(phase_steps: int, step: int, every: int) -> int:
+    """How many evaluations of a phase of `phase_steps` steps should have run by `step`:
+    one before training, one per `every` steps, and one at the end of the phase (unless
+    one just ran there). every <= 0: only the first and the last."""
+    if every <= 0:
+        return 1 + (step >= phase_steps)
+    n = 1 + step // every
+    if step >= phase_steps and phase_steps % every:
+        n += 1
+    return n
+
+
 def map_for_episode(phase: Phase, episode_in_phase: int) -> str:
     """Rotation: `episodes_per_map` episodes on each map in turn, cycling."""
     if phase.episodes_per_map <= 0 or len(phase.maps) == 1:

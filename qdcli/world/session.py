@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import vizdoom as vzd
 
-from qdcli.config import DistanceGrid, GameConfig, MapConfig
+from qdcli.config import Config, DistanceGrid, GameConfig, MapConfig
 from qdcli.data import data_root
 from qdcli.errors import EngineCrash, QdError
 from qdcli.observation import KIND_BY_ACTOR, Observation, VisibleObjects
@@ -54,9 +54,12 @@ class RaySpec:
     rays: int
     row: float  # fraction of screen height from the top
 
-    @staticmethod
-    def from_grid(grid: DistanceGrid | None) -> RaySpec | None:
-        return None if grid is None else RaySpec(grid.rays, grid.row)
+
+def ray_spec(cfg: Config) -> RaySpec | None:
+    """The depth rays a config's sessions sample: those of the exploration module's
+    distance grid, or none (no depth buffer) when it has an object grid."""
+    grid = cfg.modules["exploration"].grid
+    return RaySpec(grid.rays, grid.row) if isinstance(grid, DistanceGrid) else None
 
 
 def resolve_wad(map_cfg: MapConfig) -> Path:
@@ -102,6 +105,12 @@ class GameSession:
         self._start()
         self._step = 0
         self._ray_flat: np.ndarray | None = None
+
+    @classmethod
+    def from_config(cls, cfg: Config, map_cfg: MapConfig, *, core: int | None = None):
+        """The session training, evaluation and bench play `map_cfg` in (the session
+        factory: `qd bench` passes a subclass that records what it plays)."""
+        return cls(map_cfg, cfg.game, rays=ray_spec(cfg), core=core)
 
     # -- lifecycle -------------------------------------------------------------------
 

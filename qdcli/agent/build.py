@@ -1,0 +1,55 @@
+"""Building agents: the one place a config and modules become a QDecompositionAgent.
+
+Training (each phase), evaluation (frozen weights) and `qd bench` all build their agent
+here, so the hyperparameters an agent is made with cannot drift between them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from qdcli.agent.modules import Module, build_modules
+from qdcli.agent.qdecomposition import QDecompositionAgent
+from qdcli.agent.weights import load_init_weights, load_weights
+from qdcli.config import MODULE_NAMES, Config
+from qdcli.errors import QdError
+
+
+def build_agent(
+    cfg: Config,
+    modules: list[Module],
+    rng: np.random.Generator,
+    init_weights: Path | list[np.ndarray] | None = None,
+) -> QDecompositionAgent:
+    """The agent over `modules` (in that order), with the config's agent settings.
+
+    init_weights: a weights file to start from (finetune, evaluation), converted to the
+    modules' layouts, or one matrix per module already in their layouts; None: every
+    weight is `agent.init_weight`.
+    """
+    agent = QDecompositionAgent.from_config(
+        cfg.agent,
+        [m.name for m in modules],
+        [m.n_features for m in modules],
+        len(cfg.game.actions),
+        bias_index=[m.layout.bias_index for m in modules],
+        rng=rng,
+    )
+    if isinstance(init_weights, Path):
+        init_weights = load_init_weights(init_weights, cfg, modules)
+    if init_weights is not None:
+        for m, w in zip(modules, init_weights, strict=True):
+            agent.set_weights(m.name, w)
+    return agent
+
+
+def weights_file_modules(cfg: Config, path: Path, bias: bool) -> list[Module]:
+    """The modules a weights file holds (in MODULE_NAMES order), built from the config's
+    grids with or without the bias feature. Refuses a file without modules."""
+    stored = load_weights(path).modules
+    if not stored:
+        raise QdError(f"{path}: holds no module weights")
+    names = tuple(m for m in MODULE_NAMES if m in stored)
+    return build_modules(cfg.modules, names, cfg.game.fov, bias)
