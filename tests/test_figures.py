@@ -17,7 +17,7 @@ from qdcli.analysis import curve_figures, run_data, weight_figures
 from qdcli.analysis.drawn import write_drawn
 from qdcli.cli.app import _QdGroup
 from qdcli.cli.plot import register
-from qdcli.config import MODULE_NAMES, config_to_dict, load_config
+from qdcli.config import MODULE_NAMES, config_to_dict, load_config, override
 from qdcli.errors import QdError
 from qdcli.run.logs import EPISODES, EVALS, log_path, write_log
 
@@ -25,16 +25,21 @@ REPO = Path(__file__).resolve().parent.parent
 T_975_2 = 4.302652729911275  # scipy.stats.t.ppf(0.975, 2)
 PRETRAIN_STEPS = 1000
 ROTATION = ["health_gathering", "shooting_practice", "deathmatch_practice"]
-CONFIG = {
-    "game": {"fov": 90.0},
-    "methods": {
-        "pretrain": {"maps": [], "steps": PRETRAIN_STEPS},
-        "train": {"maps": ["deathmatch_practice"], "steps": 2000},
-        "rotate": {"maps": ROTATION, "steps": 3000},
-        "finetune": {"maps": ["deathmatch_practice"], "steps": 2000},
-        "finetune_rotate": {"maps": ROTATION, "steps": 2000},
-    },
-}
+# run.toml's [config]: a whole config (analysis reads it with the config loader).
+CONFIG = config_to_dict(
+    override(
+        load_config(REPO / "experiments" / "thesis.toml"),
+        {
+            "methods.pretrain.steps": PRETRAIN_STEPS,
+            "methods.train.steps": 2000,
+            "methods.rotate.maps": ROTATION,
+            "methods.rotate.steps": 3000,
+            "methods.finetune.steps": 2000,
+            "methods.finetune_rotate.maps": ROTATION,
+            "methods.finetune_rotate.steps": 2000,
+        },
+    )
+)
 
 
 def episode_rows(run, method, seed, *, phase=None, maps=("deathmatch_practice",), steps=2000,

@@ -249,7 +249,8 @@ def _training_pair(run: Run, frame: pd.DataFrame, map_name: str, options: Option
 
 def _map_order(run: Run, present: Iterable[str]) -> list[str]:
     present = list(dict.fromkeys(present))
-    planned = run.config.get("methods", {}).get(run.method, {}).get("maps", [])
+    method = run.config.methods.get(run.method) if run.config is not None else None
+    planned = method.maps if method is not None else ()
     return [m for m in planned if m in present] + [m for m in present if m not in planned]
 
 
@@ -278,7 +279,7 @@ def training_figures(run: Run, episodes: pd.DataFrame, options: Options) -> list
             ax.set_ylabel("episode score", fontsize=plots.LABEL_SIZE)
     data = pd.concat([_ident(run, f, map=m) for m, f in frames.items()], ignore_index=True)
     out = [Drawn(f"{run.name}-rotation", fig, data)]
-    full = run.config.get("methods", {}).get("train", {}).get("maps", [None])[0]
+    full = run.config.methods["train"].maps[0] if run.config is not None else None
     full = full if full in frames else maps[-1]
     return out + _training_pair(run, frames[full], full, options)
 
@@ -419,10 +420,10 @@ def _reference_band(ax, name: str, color: str, level: dict, options: Options) ->
 
 def _epsilon_text(run: Run) -> str:
     """A finetune_modules run's exploration: "ε = 0.05", or its schedule's two ends."""
-    eps = run.config.get("methods", {}).get("finetune_modules", {}).get("epsilon", {})
-    start, end = eps.get("start"), eps.get("end")
-    if start is None or end is None:
+    method = run.config.methods.get("finetune_modules") if run.config is not None else None
+    if method is None:
         return run_label(run)
+    start, end = method.epsilon.start, method.epsilon.end
     return f"ε = {end:.2f}" if start == end else f"ε {start:.2f} → {end:.2f}"
 
 
@@ -438,7 +439,7 @@ def epsilon_figure(
     what = sorted(
         {
             (", ".join(r.meta.get("modules", [])) or "modules",
-             ", ".join(r.config.get("methods", {}).get("finetune_modules", {}).get("maps", [])))
+             ", ".join(r.config.methods["finetune_modules"].maps) if r.config else "")
             for r in runs
         }
     )  # fmt: skip

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pandas as pd
 
-from qdcli.config import MODULE_NAMES
+from qdcli.config import MODULE_NAMES, Config
 from qdcli.errors import QdError
 from qdcli.run.logs import EPISODES, EVALS, read_run, run_files
-from qdcli.run.plan import read_run_toml
+from qdcli.run.run_toml import has_run_toml, read_run_toml
 
 ROTATION_METHODS = ("rotate", "finetune_rotate")
 
@@ -31,7 +31,7 @@ class Run:
     name: str
     method: str
     meta: dict  # run.toml's [run] table
-    config: dict  # run.toml's [config] table (the resolved config)
+    config: Config | None  # run.toml's [config] (the resolved config); None without one
 
 
 def _setting_text(value: object) -> str:
@@ -65,12 +65,11 @@ def load_run(path: Path) -> Run:
     path = Path(path)
     if not path.is_dir():
         raise QdError(f"{path}: no such run directory")
-    if (path / "run.toml").is_file():
+    if has_run_toml(path):
         toml = read_run_toml(path)
-        meta, config = toml.get("run", {}), toml.get("config", {})
-        method = meta.get("method")
+        meta, config, method = toml.run, toml.config, toml.method
     else:
-        meta, config, method = {}, {}, None
+        meta, config, method = {}, None, None
     if not method:
         table = EPISODES if run_files(path, EPISODES) else EVALS
         methods = read_run(path, table, ["method"])["method"].unique()
@@ -109,13 +108,12 @@ def pretrain_offset(run: Run) -> tuple[int, str | None]:
     src = run.meta.get("from")
     if src:
         for cand in (Path(src), run.path.parent / Path(src).name):
-            if (cand / "run.toml").is_file():
+            if has_run_toml(cand):
                 toml = read_run_toml(cand)
-                steps = toml.get("config", {}).get("methods", {}).get("pretrain", {}).get("steps")
-                if steps is not None:
-                    modules = toml.get("run", {}).get("modules") or MODULE_NAMES
-                    return int(steps) * len(modules), None
-    steps = run.config.get("methods", {}).get("pretrain", {}).get("steps")
+                if toml.config is not None:
+                    modules = toml.run.get("modules") or MODULE_NAMES
+                    return toml.config.methods["pretrain"].steps * len(modules), None
+    steps = run.config.methods["pretrain"].steps if run.config is not None else None
     where = f"pretrain run {src!r} not found" if src else "no --from run recorded"
     if steps is None:
         return 0, f"{run.name}: {where} and no methods.pretrain.steps in its config: not shifted"

@@ -79,7 +79,7 @@ def _row(run, phase, evals, episodes, ci, n_boot, seed) -> dict:
         "label": run_label(run),
         "method": run.method,
         "agent": run.meta.get("agent")
-        or run.config.get("agent", {}).get("arbitrator", "q_decomposition"),
+        or (run.config.agent.arbitrator if run.config else "q_decomposition"),
         "phase": phase,
         "eval_map": ", ".join(sorted(evals["map"].unique())),
         "seeds": int(len(x)),

@@ -3,7 +3,7 @@
 `qd evaluate --record DIR` writes each evaluation episode as a demo
 `seed<k>-ep<i>.lmp` plus a trace `seed<k>-ep<i>.trace.csv` (one row per learning
 step, TRACE_COLUMNS, after a `# key=value ...` header naming the map). Replaying the
-demo reproduces every tic (ENGINE.md "Recording"), so the video is rendered after the
+demo reproduces every tic (docs/engine.md "Recording"), so the video is rendered after the
 fact, at any resolution, without slowing down evaluation.
 
 Frame i of a replay is the screen after engine tic `tic`; trace row j covers the tics

@@ -8,26 +8,26 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from qdcli.agent.features import feature_layout
 from qdcli.analysis import plots
 from qdcli.analysis.drawn import Drawn, PlotResult, write_drawn
+from qdcli.config import Config, DistanceGrid, load_config
 from qdcli.errors import QdError
-from qdcli.run.plan import read_run_toml
+from qdcli.run.run_toml import has_run_toml, read_run_toml
 
 
-def _weights_config(path: Path, config: Path | None) -> tuple[dict, str]:
+def _weights_config(path: Path, config: Path | None) -> tuple[Config, str]:
     if config is not None:
-        from qdcli.config import config_to_dict, load_config
-
-        return config_to_dict(load_config(config)), str(config)
+        return load_config(config), str(config)
     run_dir = path.resolve().parent.parent
-    if not (run_dir / "run.toml").is_file():
+    if not has_run_toml(run_dir):
         raise QdError(
             f"{path}: no run.toml two levels up ({run_dir}/run.toml) to read the grid "
             "shapes from; pass --config"
         )
-    cfg = read_run_toml(run_dir).get("config", {})
-    if not cfg.get("modules"):
-        raise QdError(f"{run_dir}/run.toml: has no [config.modules] to read grid shapes from")
+    cfg = read_run_toml(run_dir).config
+    if cfg is None:
+        raise QdError(f"{run_dir}/run.toml: has no [config] to read grid shapes from")
     return cfg, str(run_dir / "run.toml")
 
 
@@ -59,19 +59,20 @@ def weights_figures(
         raise QdError(
             f"--module: {path} has no weights for {module!r} (it has {', '.join(wf.modules)})"
         )
-    fov = float(cfg.get("game", {}).get("fov", 90.0))
+    fov = cfg.game.fov
     actions = list(wf.actions)
     out = []
     for name in [module] if module else list(wf.modules):
         mw = wf.modules[name]
-        grid = cfg.get("modules", {}).get(name, {}).get("grid")
-        if grid is None:
+        if name not in cfg.modules:
             raise QdError(f"{source}: no grid for module {name!r} (weights file {path})")
-        if grid.get("type") == "distance":
-            cells, shape = grid["rays"] * grid["bins"], f"rays={grid['rays']} x bins={grid['bins']}"
+        grid = cfg.modules[name].grid
+        layout = feature_layout(grid, bias=False)  # the weights' columns, as the agent's
+        cells = layout.n_cells
+        if isinstance(grid, DistanceGrid):
+            shape = f"rays={grid.rays} x bins={grid.bins}"
         else:
-            cells = grid["n_dist"] * grid["n_angle"]
-            shape = f"n_dist={grid['n_dist']} x n_angle={grid['n_angle']}"
+            shape = f"n_dist={grid.n_dist} x n_angle={grid.n_angle}"
         w = mw.weights
         if w.shape[0] != len(actions) or w.shape[1] not in (cells, cells + 1):
             raise QdError(
@@ -82,31 +83,31 @@ def weights_figures(
         stem, words = _weights_source(path)
         what = "block of the monolithic agent's joint Q" if wf.joint else "module weights"
         stem, title = f"{stem}-{name}", f"{name} {what} ({words})"
-        if grid.get("type") == "distance":
+        if isinstance(grid, DistanceGrid):
             fig = plots.weights_rays(
                 w,
-                rays=grid["rays"],
-                bins=grid["bins"],
-                max_dist=grid["max_dist"],
+                rays=grid.rays,
+                bins=grid.bins,
+                max_dist=grid.max_dist,
                 action_names=actions,
                 title=title,
             )
             a_idx, ray, dbin = np.unravel_index(
-                np.arange(len(actions) * cells), (len(actions), grid["rays"], grid["bins"])
+                np.arange(len(actions) * cells), (len(actions), *layout.shape)
             )
             cols = {"ray": ray, "dist_bin": dbin}
         else:
             fig = plots.weights_polar(
                 w,
-                n_dist=grid["n_dist"],
-                n_angle=grid["n_angle"],
+                n_dist=grid.n_dist,
+                n_angle=grid.n_angle,
                 fov=fov,
-                max_r=grid["max_r"],
+                max_r=grid.max_r,
                 action_names=actions,
                 title=title,
             )
             a_idx, dbin, abin = np.unravel_index(
-                np.arange(len(actions) * cells), (len(actions), grid["n_dist"], grid["n_angle"])
+                np.arange(len(actions) * cells), (len(actions), *layout.shape)
             )
             cols = {"dist_bin": dbin, "angle_bin": abin}
         data = pd.DataFrame(

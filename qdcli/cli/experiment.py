@@ -1,13 +1,12 @@
 """`qd experiment run | status FILE.toml` (a whole grid) and `qd bench [--workers 1,2]`.
 
-Only parsing and printing: the grid logic is in qdcli.experiment, seeds run through
-qdcli.parallel, figures and tables come from qdcli.figures and qdcli.summary.
+Only parsing and printing: grids are planned in qdcli.run.grid and each run executed
+as every command's (cli.train._execute), figures and tables come from qdcli.analysis.
 """
 
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -15,11 +14,10 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from qdcli.cli.display import RunDisplay
-from qdcli.cli.train import AddressOpt, BackendOpt, ResultsOpt, ResumeOpt, WorkersOpt
+from qdcli.cli.train import AddressOpt, BackendOpt, ResultsOpt, ResumeOpt, WorkersOpt, _execute
 from qdcli.config import DEFAULT_CONFIG, Config
 from qdcli.errors import QdError
-from qdcli.run.backends import available_cores, check_backend, run_tasks
+from qdcli.run.backends import available_cores, check_backend
 from qdcli.run.grid import (
     Grid,
     Overrides,
@@ -29,7 +27,7 @@ from qdcli.run.grid import (
     plan_grid,
     run_grid,
 )
-from qdcli.run.plan import RunPlan, prepare_run_dir
+from qdcli.run.plan import RunPlan
 
 experiment_app = typer.Typer(
     no_args_is_help=True, help="Run a whole experiment grid (the experiment section of a config)."
@@ -155,19 +153,10 @@ def run(
     _print_plan(grid, n_workers, steps_per_s, backend, measure)
     if dry_run:
         return
-    argv = ["qd", *sys.argv[1:]]
-    run_workers = workers if backend == "ray" else n_workers
 
-    def execute(plan: RunPlan, cfg: Config, resume_run: bool) -> None:
-        prepare_run_dir(plan, cfg, resume=resume_run, argv=argv)
-        if plan.method == "evaluate":
-            total = sum(t.episodes for t in plan.tasks)  # type: ignore[attr-defined]
-        else:
-            total = sum(sum(p.steps for p in t.phases) for t in plan.tasks)
+    def execute(plan: RunPlan, resume_run: bool) -> None:
         title = f"{grid.experiment.name}/{plan.run_dir.name}"
-        with RunDisplay(title, [t.seed for t in plan.tasks], total) as display:
-            run_tasks(plan.tasks, run_workers, display, backend=backend, address=address)
-        typer.echo(f"run {plan.run_dir} complete: {len(plan.tasks)} seeds")
+        _execute(plan, workers, resume_run, backend, address, title=title)
 
     run_grid(grid, execute, resume=resume, echo=typer.echo)
     typer.echo(f"experiment {grid.experiment.name}: every run complete in {grid.root}")
@@ -299,11 +288,5 @@ def bench(
 
 
 def register(app: typer.Typer) -> None:
-    """Add `qd experiment` and (re)place `qd bench` with the version taking --workers."""
     app.add_typer(experiment_app, name="experiment")
-    app.registered_commands[:] = [
-        c
-        for c in app.registered_commands
-        if (c.name or (c.callback.__name__ if c.callback else None)) != "bench"
-    ]
     app.command("bench")(bench)

@@ -14,8 +14,8 @@ from qdcli.cli.display import RunDisplay
 from qdcli.config import DEFAULT_CONFIG as CONFIG_NAME
 from qdcli.config import MAP_NAMES, MODULE_NAMES, Config, load_config, override
 from qdcli.errors import QdError
-from qdcli.run.backends import check_backend, run_tasks
-from qdcli.run.evaluation import check_eval_task
+from qdcli.run.backends import check_backend
+from qdcli.run.execute import execute
 from qdcli.run.logs import read_run
 from qdcli.run.plan import (
     RunPlan,
@@ -24,12 +24,11 @@ from qdcli.run.plan import (
     default_run_name,
     episodes_per_seed,
     finished_seeds,
+    plan_evaluation,
     plan_training,
-    prepare_run_dir,
-    read_run_toml,
     seeds_from,
 )
-from qdcli.run.tasks import EvalTask
+from qdcli.run.run_toml import read_run_toml
 
 ConfigOpt = Annotated[Path, typer.Option("--config", help="Experiment config (TOML).")]
 SeedsOpt = Annotated[
@@ -129,19 +128,26 @@ def _parallel(workers: int | None, backend: str, address: str | None) -> int | N
 
 def _execute(
     plan: RunPlan,
-    cfg: Config,
     workers: int | None,
     resume: bool,
     backend: str = "local",
     address: str | None = None,
+    title: str | None = None,
 ) -> None:
+    """Every command's run: `execute.execute` with a live display."""
     n_workers = _parallel(workers, backend, address)
-    prepare_run_dir(plan, cfg, resume=resume, argv=["qd", *sys.argv[1:]])
-    total = sum(sum(p.steps for p in t.phases) for t in plan.tasks)
-    seeds = [t.seed for t in plan.tasks]
-    with RunDisplay(plan.run_dir.name, seeds, total) as display:
-        run_tasks(plan.tasks, n_workers, display, backend=backend, address=address)
-    typer.echo(f"run {plan.run_dir} complete: {len(seeds)} seeds")
+    argv = ["qd", *sys.argv[1:]]
+    with RunDisplay(title or plan.run_dir.name, plan.seeds, plan.work) as display:
+        execute(
+            plan,
+            display,
+            resume=resume,
+            argv=argv,
+            workers=n_workers,
+            backend=backend,
+            address=address,
+        )
+    typer.echo(f"run {plan.run_dir} complete: {len(plan.seeds)} seeds")
 
 
 def _train(
@@ -158,7 +164,7 @@ def _train(
     run_dir = opts.results / (opts.name or default_run_name(method, name_suffix))
     seeds = seeds_from(opts.seeds, opts.seed_list, cfg.seeds)
     plan = plan_training(cfg, method, run_dir, seeds, modules=modules, from_run=from_run)
-    _execute(plan, cfg, opts.workers, opts.resume, opts.backend, opts.address)
+    _execute(plan, opts.workers, opts.resume, opts.backend, opts.address)
 
 
 def pretrain(
@@ -255,11 +261,10 @@ def finetune(
     _train(method, _Common(**opts), from_run=from_run)
 
 
-def _check_pretrain_run(run_dir: Path) -> dict:
-    meta = read_run_toml(run_dir).get("run", {})
-    if meta.get("method") != "pretrain":
-        raise QdError(f"--from {run_dir}: not a pretrain run (method {meta.get('method')!r})")
-    return meta
+def _check_pretrain_run(run_dir: Path) -> None:
+    method = read_run_toml(run_dir).method
+    if method != "pretrain":
+        raise QdError(f"--from {run_dir}: not a pretrain run (method {method!r})")
 
 
 def evaluate(
@@ -337,39 +342,9 @@ def evaluate(
     total = cfg.evaluation.pretrained_only_episodes
     n = episodes_per_seed(total, len(files)) if episodes is None else episodes
     run_dir = results / (name or default_run_name("evaluate", map_cfg.name))
-    tasks = tuple(
-        EvalTask(
-            run_dir=run_dir,
-            run=run_dir.name,
-            seed=s,
-            config=cfg,
-            weights=f,
-            map=map_cfg,
-            episodes=n,
-            epsilon=eps,
-            record_dir=record,
-        )
-        for s, f in files.items()
-    )
-    # Check every weights file and option before creating anything on disk.
-    for t in tasks:
-        check_eval_task(t)
-    n_workers = _parallel(workers, backend, address)
-    plan = RunPlan(
-        run_dir,
-        "evaluate",
-        (),
-        {
-            "weights": str(weights),
-            "map": map_cfg.name,
-            "episodes": n,
-            "epsilon": eps,
-            "seeds": list(files),
-        },
-    )
-    prepare_run_dir(plan, cfg, resume=False, argv=["qd", *sys.argv[1:]])
-    with RunDisplay(run_dir.name, list(files), n * len(files)) as display:
-        run_tasks(tasks, n_workers, display, backend=backend, address=address)
+    # Checks every weights file and option before creating anything on disk.
+    plan = plan_evaluation(cfg, run_dir, files, map_cfg, n, eps, source=weights, record_dir=record)
+    _execute(plan, workers, False, backend, address)
 
     df = read_run(run_dir, "evals", columns=["seed", "score"])
     per_seed = df.groupby("seed")["score"].mean()

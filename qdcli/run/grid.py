@@ -6,8 +6,8 @@ finetune_rotate runs (the last two `from` a pretrain run of the grid) and evalua
 the file plus command-line overrides into `GridRun`s in dependency order, each with its
 own resolved Config and folder `results/<experiment>/<run>/`; `grid_status` reads what
 is on disk (per seed: done, running = a checkpoint but unfinished, or missing);
-`run_grid` runs what is not complete, in order, through `parallel.run_tasks`, with the
-same run directories, run.toml and checks as the single-run commands.
+`run_grid` runs what is not complete, in order, each run a `RunPlan` executed as the
+single-run commands execute theirs (same run directories, run.toml and checks).
 """
 
 from __future__ import annotations
@@ -20,18 +20,17 @@ from pathlib import Path
 from qdcli.config import Config, ExperimentConfig, ExperimentRun, load_config, override
 from qdcli.errors import QdError
 from qdcli.run.checkpoint import checkpoint_path, load_checkpoint
-from qdcli.run.evaluation import check_eval_task
 from qdcli.run.logs import EVALS, log_path, seed_dir
 from qdcli.run.plan import (
     RunPlan,
     budget_overrides,
     episodes_per_seed,
     method_phases,
+    plan_evaluation,
     plan_training,
-    read_run_toml,
-    stored_form,
 )
-from qdcli.run.tasks import EvalTask, evals_due
+from qdcli.run.run_toml import has_run_toml, read_run_toml
+from qdcli.run.tasks import evals_due
 
 SEED_STATES = ("done", "running", "missing")
 
@@ -232,16 +231,15 @@ def seed_state(run: GridRun, seed: int) -> tuple[str, int]:
 
 def _conflict(run: GridRun) -> str | None:
     stored = read_run_toml(run.run_dir)
-    method = stored.get("run", {}).get("method")
-    if method != run.method:
-        return f"holds a {method!r} run, the grid says {run.method!r}"
-    if stored.get("config") != stored_form(run.config):
+    if stored.method != run.method:
+        return f"holds a {stored.method!r} run, the grid says {run.method!r}"
+    if stored.config_differs(run.config):
         return "was made with a different config (or --seeds/--steps/... overrides)"
     return None
 
 
 def run_status(run: GridRun) -> RunStatus:
-    exists = (run.run_dir / "run.toml").is_file()
+    exists = has_run_toml(run.run_dir)
     conflict = _conflict(run) if exists else None
     if not exists and run.run_dir.exists() and any(run.run_dir.iterdir()):
         conflict = "exists but has no run.toml"
@@ -271,31 +269,19 @@ def run_plan(grid: Grid, run: GridRun) -> RunPlan:
         return _record_settings(plan, run)
     assert dep is not None and run.map is not None and run.episodes is not None
     cfg = run.config
-    tasks = []
-    for s in run.seeds:
-        weights = seed_dir(dep, s) / "weights.npz"
-        if not weights.is_file():
-            raise QdError(f"{run.name}: {dep} has no finished seed {s} ({weights} is missing)")
-        task = EvalTask(
-            run_dir=run.run_dir,
-            run=run.run_dir.name,
-            seed=s,
-            config=cfg,
-            weights=weights,
-            map=cfg.maps[run.map],
-            episodes=run.episodes,
-            epsilon=cfg.evaluation.epsilon,
-        )
-        check_eval_task(task)
-        tasks.append(task)
-    meta = {
-        "weights": str(dep),
-        "map": run.map,
-        "episodes": run.episodes,
-        "epsilon": cfg.evaluation.epsilon,
-        "seeds": list(run.seeds),
-    }
-    plan = RunPlan(run.run_dir, "evaluate", tuple(tasks), meta)  # type: ignore[arg-type]
+    weights = {s: seed_dir(dep, s) / "weights.npz" for s in run.seeds}
+    for s, path in weights.items():
+        if not path.is_file():
+            raise QdError(f"{run.name}: {dep} has no finished seed {s} ({path} is missing)")
+    plan = plan_evaluation(
+        cfg,
+        run.run_dir,
+        weights,
+        cfg.maps[run.map],
+        run.episodes,
+        cfg.evaluation.epsilon,
+        source=dep,
+    )
     return _record_settings(plan, run)
 
 
@@ -319,13 +305,13 @@ def check_grid(statuses: list[RunStatus], resume: bool) -> None:
             )
 
 
-RunFn = Callable[[RunPlan, Config, bool], None]
+RunFn = Callable[[RunPlan, bool], None]
 
 
 def run_grid(grid: Grid, execute: RunFn, *, resume: bool, echo: Callable[[str], None]) -> None:
-    """Run every incomplete run of the grid in order. `execute(plan, config, resume)`
-    prepares the run directory and runs the plan's tasks (the CLI passes one with its
-    backend and display). Complete runs are skipped, partial ones resumed."""
+    """Run every incomplete run of the grid in order. `execute(plan, resume)` runs one
+    plan (the CLI passes `execute.execute` with its backend and display). Complete runs
+    are skipped, partial ones resumed."""
     statuses = grid_status(grid)
     check_grid(statuses, resume)
     for st in statuses:
@@ -334,7 +320,7 @@ def run_grid(grid: Grid, execute: RunFn, *, resume: bool, echo: Callable[[str], 
             echo(f"{run.name}: complete ({len(run.seeds)} seeds), skipped")
             continue
         plan = run_plan(grid, run)
-        execute(plan, run.config, st.exists)
+        execute(plan, st.exists)
         after = run_status(run)
         if after.state != "done":  # run_tasks raises on failure; this guards the rest
             raise QdError(f"{run.run_dir}: not complete after running ({after.seeds})")

@@ -1,40 +1,44 @@
-"""Runs: turning a method and its options into seed tasks and a run directory.
+"""Plans: what a run will do, as tasks, before anything is written.
 
-`plan_*` functions are pure (config in, tasks out); `prepare_run_dir` is the one
-place that creates `results/<run>/` and its `run.toml`, refusing to touch an
-existing run unless asked to resume it with the same configuration.
+A plan (`RunPlan`) is one run directory, its method and config, and its tasks: seed
+tasks (training: `plan_training`) or evaluation tasks (`plan_evaluation`). The `plan_*`
+functions are pure apart from checking the files they start from; `execute.execute`
+creates the run directory (run.toml) and runs the tasks, for every command.
 """
 
 from __future__ import annotations
 
 import math
-import platform
-import shlex
-import subprocess
-import sys
 import time
-import tomllib
 from dataclasses import dataclass, replace
-from importlib import metadata
 from pathlib import Path
 
-from qdcli.atomic import write_bytes
-from qdcli.config import MODULE_NAMES, Config, MapConfig, ScoreRule, config_to_dict
+from qdcli.config import MODULE_NAMES, Config, MapConfig, ScoreRule
 from qdcli.errors import QdError
-from qdcli.run.lock import claim_new_run_dir, hold_run_lock
+from qdcli.run.evaluation import check_eval_task
 from qdcli.run.logs import seed_dir
-from qdcli.run.tasks import Phase, SeedTask
+from qdcli.run.tasks import EvalTask, Phase, SeedTask, Task, task_work
 from qdcli.world.wad import check_map_lump
-
-REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 @dataclass(frozen=True)
 class RunPlan:
+    """One run: its folder, method ("evaluate" for evaluation runs), config and tasks."""
+
     run_dir: Path
     method: str
-    tasks: tuple[SeedTask, ...]
+    config: Config
+    tasks: tuple[Task, ...]  # SeedTasks (training) or EvalTasks (evaluation), one per seed
     meta: dict  # extra [run] facts for run.toml (module selection, --from run, ...)
+
+    @property
+    def seeds(self) -> list[int]:
+        return [t.seed for t in self.tasks]
+
+    @property
+    def work(self) -> int:
+        """What progress counts to, all seeds: learning steps, or evaluation episodes."""
+        return sum(task_work(t) for t in self.tasks)
 
 
 def seeds_from(n: int | None, seed_list: str | None, default: int) -> tuple[int, ...]:
@@ -91,7 +95,7 @@ def method_phases(
     modules: tuple[str, ...] = MODULE_NAMES,
     init_weights: Path | None = None,
 ) -> tuple[Phase, ...]:
-    """The phases of a method (SPEC "Training methods")."""
+    """The phases of a method (docs/runs.md)."""
     m = cfg.methods[method]
     if method == "pretrain":
         # Each module alone on its own map; evaluated there too, since a single-module
@@ -185,7 +189,42 @@ def plan_training(
     meta = {"modules": list(modules)}
     if from_run is not None:
         meta["from"] = str(from_run)
-    return RunPlan(run_dir, method, tuple(tasks), meta)
+    return RunPlan(run_dir, method, cfg, tuple(tasks), meta)
+
+
+def plan_evaluation(
+    cfg: Config,
+    run_dir: Path,
+    weights: dict[int, Path],
+    map_cfg: MapConfig,
+    episodes: int,
+    epsilon: float,
+    *,
+    source: Path,
+    record_dir: Path | None = None,
+) -> RunPlan:
+    """An evaluation run: seed k plays `episodes` frozen-weights episodes of the weights
+    file `weights[k]` on `map_cfg`. Every file is checked (present, intact, compatible
+    with the config) before the plan is returned. source: the run folder or file the
+    weights came from (for run.toml)."""
+    tasks = tuple(
+        EvalTask(
+            run_dir=run_dir,
+            run=run_dir.name,
+            seed=seed,
+            config=cfg,
+            weights=path,
+            map=map_cfg,
+            episodes=episodes,
+            epsilon=epsilon,
+            record_dir=record_dir,
+        )
+        for seed, path in weights.items()
+    )
+    for task in tasks:
+        check_eval_task(task)
+    meta = {"weights": str(source), "map": map_cfg.name, "episodes": episodes, "epsilon": epsilon}
+    return RunPlan(run_dir, "evaluate", cfg, tasks, meta)
 
 
 def finished_seeds(run_dir: Path) -> tuple[int, ...]:
@@ -209,79 +248,3 @@ def custom_map(wad: Path, lump: str, like: MapConfig) -> MapConfig:
         score=ScoreRule(kills=100.0),
         purpose=f"user map {wad.name}",
     )
-
-
-# -- run directories -----------------------------------------------------------------
-
-
-def prepare_run_dir(plan: RunPlan, cfg: Config, *, resume: bool, argv: list[str]) -> None:
-    """Create `results/<run>/run.toml`, or check it on --resume. Never overwrites."""
-    path = plan.run_dir / "run.toml"
-    if resume:
-        if not path.is_file():
-            raise QdError(f"{plan.run_dir}: no run to resume (no run.toml)")
-        hold_run_lock(plan.run_dir, argv)  # one writer per run (lock.py)
-        stored = read_run_toml(plan.run_dir)
-        if (
-            stored.get("config") != stored_form(cfg)
-            or stored.get("run", {}).get("method") != plan.method
-        ):
-            raise QdError(
-                f"{plan.run_dir}: was started with a different method or config; "
-                "resume it with the same options"
-            )
-        return
-    claim_new_run_dir(plan.run_dir, argv)
-    run = {
-        "name": plan.run_dir.name,
-        "method": plan.method,
-        "seeds": [t.seed for t in plan.tasks],
-        "command": shlex.join(argv),
-        "config_file": str(cfg.source),
-        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "git_commit": _git_commit(),
-        "versions": _versions(),
-        **plan.meta,
-    }
-    import tomli_w
-
-    text = f"# qd run {plan.run_dir.name}: how it was started, and every hyperparameter\n"
-    text += tomli_w.dumps({"run": run, "config": config_to_dict(cfg)})
-    write_bytes(path, text.encode())
-
-
-def stored_form(cfg: Config) -> dict:
-    """The config as run.toml holds it (read back), for comparing on --resume."""
-    import tomli_w
-
-    return tomllib.loads(tomli_w.dumps(config_to_dict(cfg)))
-
-
-def read_run_toml(run_dir: Path) -> dict:
-    path = Path(run_dir) / "run.toml"
-    try:
-        return tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise QdError(f"{run_dir}: not a run directory (no run.toml)") from None
-    except tomllib.TOMLDecodeError as err:
-        raise QdError(f"{path}: corrupt run.toml ({err})") from None
-
-
-def _git_commit() -> str:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True, timeout=5
-        )
-        return out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
-def _versions() -> dict[str, str]:
-    out = {"python": platform.python_version(), "platform": sys.platform}
-    for pkg in ("qdcli", "vizdoom", "numpy", "pandas", "pyarrow", "matplotlib"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = "missing"
-    return out

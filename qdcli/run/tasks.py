@@ -1,4 +1,4 @@
-"""What a run is made of: phases, seed tasks and evaluation tasks.
+"""What a run is made of: phases, seed tasks and evaluation tasks (one task = one seed).
 
 A seed task is a sequence of phases. `qd train`, `rotate` and `finetune` have one
 phase; `qd pretrain --module all` has one phase per module (each a single-module agent
@@ -67,8 +67,16 @@ class EvalTask:
     record_dir: Path | None = None
 
 
+Task = SeedTask | EvalTask
+
+
 def total_steps(task: SeedTask) -> int:
     return sum(p.steps for p in task.phases)
+
+
+def task_work(task: Task) -> int:
+    """What a task's progress counts to: learning steps, or evaluation episodes."""
+    return total_steps(task) if isinstance(task, SeedTask) else task.episodes
 
 
 def evals_due(phase_steps: int, step: int, every: int) -> int:

@@ -1,0 +1,27 @@
+"""Executing a plan: the one way every command (train, pretrain, rotate, finetune,
+evaluate, experiment run) turns a `RunPlan` into results on disk."""
+
+from __future__ import annotations
+
+from qdcli.run.backends import check_backend, run_tasks
+from qdcli.run.plan import RunPlan
+from qdcli.run.progress import ProgressFn
+from qdcli.run.run_toml import prepare_run_dir
+
+
+def execute(
+    plan: RunPlan,
+    on_progress: ProgressFn,
+    *,
+    resume: bool,
+    argv: list[str],
+    workers: int | None = None,
+    backend: str = "local",
+    address: str | None = None,
+) -> None:
+    """Create the run directory and its run.toml (or check them on resume), then run
+    every task to completion through the backend. The backend is checked before
+    anything is written; a failed seed raises one QdError line naming it."""
+    check_backend(backend, address)
+    prepare_run_dir(plan, resume=resume, argv=argv)
+    run_tasks(plan.tasks, workers, on_progress, backend=backend, address=address)
