@@ -28,7 +28,7 @@ class Kind(IntEnum):
 KIND_BY_CONFIG_NAME: dict[str, Kind] = {k.name.lower(): k for k in Kind if k is not Kind.OTHER}
 
 # Engine actor names -> Kind. Our maps use subclasses QdShell/QdShellBox so that the
-# map's "all items taken" ticker can count them (ENGINE.md); stock names are kept so
+# map's "all items taken" ticker can count them (docs/engine.md); stock names are kept so
 # that users' own WADs work too. Dead monsters are renamed "Dead<Name>" -> OTHER.
 KIND_BY_ACTOR: dict[str, Kind] = {
     "Medikit": Kind.MEDIKIT,

@@ -99,7 +99,7 @@ def test_thesis_evaluation(thesis):
     e = thesis.evaluation
     assert (e.map, e.every, e.episodes, e.epsilon) == ("validation", 500_000, 50, 0.0)
     assert e.pretrained_only_episodes == 1200
-    # SPEC: the validation map is never trained on
+    # docs/maps.md: the validation map is never trained on
     for method in thesis.methods.values():
         assert e.map not in method.maps
     assert e.map not in thesis.pretrain_maps.values()
@@ -144,7 +144,7 @@ def test_thesis_grids_follow_the_engine(thesis):
         assert isinstance(mods[name].grid, ObjectGrid)
     # shooting aims, so its angle sectors are finer than the gathering modules'
     assert mods["shooting"].grid.n_angle > mods["ammo"].grid.n_angle
-    # 160x120 depth saturates at ~450 map units (ENGINE.md): bins beyond are meaningless
+    # 160x120 depth saturates at ~450 map units (docs/engine.md): bins beyond are meaningless
     ray_grid = mods["exploration"].grid
     assert ray_grid.max_dist <= 450 and 0 <= ray_grid.row <= 1
     assert ray_grid.rays * ray_grid.bins > 0

@@ -1,4 +1,4 @@
-"""Schedules: the SPEC's α and ε schedules at hand-computed points."""
+"""Schedules: the thesis's α and ε schedules (docs/runs.md) at hand-computed points."""
 
 import numpy as np
 import pytest

@@ -26,7 +26,7 @@ from qdcli.config import DistanceGrid, ModuleConfig, ObjectGrid
 from qdcli.errors import QdError
 from qdcli.observation import KIND_BY_CONFIG_NAME, Kind, Observation
 
-# Stock Doom amounts (ENGINE.md). Shells cap at 50 for a player without a backpack.
+# Stock Doom amounts (docs/engine.md). Shells cap at 50 for a player without a backpack.
 SHELL_CAP = 50
 SHELL_AMOUNT = 4
 SHELLBOX_AMOUNT = 20
@@ -68,7 +68,7 @@ def step_events(prev: Observation, obs: Observation, action: int, attack_action:
     action, attack_action: the action taken and the index of ATTACK. No longer
     needed (shots come from the shot counter); kept so that callers need not change.
 
-    Assumptions (our maps; ENGINE.md): health, armor and shells only rise by pickups;
+    Assumptions (our maps; docs/engine.md): health, armor and shells only rise by pickups;
     a map may drain them slowly (at most a few units per step).
 
     - shots: the rise of the maps' shot counter (`Observation.shots`), which counts

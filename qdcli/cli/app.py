@@ -73,4 +73,4 @@ register_baseline(app)
 register_plot(app)
 register_video(app)
 
-register_experiment(app)  # `experiment` group and `bench` (with --workers)
+register_experiment(app)  # `experiment` group and `bench`

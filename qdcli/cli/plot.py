@@ -1,4 +1,4 @@
-"""`qd plot` and `qd summary`: parse options, call qdcli.figures / qdcli.summary, print."""
+"""`qd plot` and `qd summary`: parse options, call qdcli.analysis, print."""
 
 from __future__ import annotations
 

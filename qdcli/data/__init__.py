@@ -1,7 +1,7 @@
 """What ships inside the package: the experiment configs and the maps.
 
 In the source tree these are the top-level folders `experiments/` (configs) and `maps/`
-(map sources and built WADs), as SPEC fixes the layout. pyproject.toml maps them onto
+(map sources and built WADs), the layout the project fixes. pyproject.toml maps them onto
 the packages `qdcli.data.experiments` and `qdcli.data.maps`, so a wheel carries them
 inside `qdcli/data/` and an editable install reads them in place. Code finds them only
 through these functions (importlib.resources), never relative to a source file.

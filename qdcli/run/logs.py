@@ -1,6 +1,6 @@
 """Run directories and their tidy Parquet logs: one row per episode or evaluation episode.
 
-Layout of one run (SPEC "Logs"):
+Layout of one run (docs/runs.md):
 
     results/<run>/run.toml                    resolved config, versions, commit, command
     results/<run>/run.lock                    who writes the run now (see lock.py)

@@ -19,7 +19,7 @@ Every in-map mechanic is a DECORATE actor placed as a map thing:
 A map thing's first frame lasts a random 1..N tics (the engine desynchronises
 animations), so every mechanic starts with a fixed 1-tic frame before its timing.
 
-Pitfalls that segfault the engine (ENGINE.md): a state label named `Wait:`, several
+Pitfalls that segfault the engine (docs/engine.md): a state label named `Wait:`, several
 frames on one line ending in `stop`, and a jump check on the frame it jumps to; every
 check frame here is a separate 0-tic frame after a waiting frame.
 """

@@ -3,7 +3,7 @@
 `create_game` builds a headless, HUD-less engine on one of our PWADs with the
 project's buttons and game variables; the game session (game.py) builds on it.
 `check_map` loads a WAD in a child process first, because a broken DECORATE lump
-kills the loading process with a segfault inside init() (ENGINE.md). Both read the
+kills the loading process with a segfault inside init() (docs/engine.md). Both read the
 WAD's directory before any engine starts (`wad.check_map_lump`), and every engine is
 guarded so that it dies with the process that started it (`engine_guard`).
 """
@@ -250,7 +250,7 @@ def create_replay_game(
     Screens are RGB24 (H, W, 3) at `resolution` (a vizdoom.ScreenResolution name;
     rendering does not change the simulation, so any resolution replays any demo).
     hud: draw the status bar (health, shells, armor), useful in a video. No buttons
-    or game variables: a replay only reads the demo's inputs (ENGINE.md "Recording").
+    or game variables: a replay only reads the demo's inputs (docs/engine.md "Recording").
     """
     game = _headless_game(wad, lump, resolution, vizdoom.ScreenFormat.RGB24, hud=hud)
     game.init()

@@ -1,6 +1,6 @@
 """Replaying a recorded demo headless: the engine's frames, one per tic.
 
-ENGINE.md "Recording": `replay_episode` + `advance_action(1)` reproduces every state of a
+docs/engine.md "Recording": `replay_episode` + `advance_action(1)` reproduces every state of a
 demo, so videos are rendered after the fact from the demo alone.
 """
 

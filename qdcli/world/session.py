@@ -25,7 +25,7 @@ from qdcli.world import engine
 _VARS = ("HEALTH", "ARMOR", "AMMO3", "KILLCOUNT", "POSITION_X", "POSITION_Y", "ANGLE")
 _VARS += (engine.SHOTS_VARIABLE,)
 
-# ENGINE.md: the depth buffer holds perpendicular distance / 7.2 map units (uint8).
+# docs/engine.md: the depth buffer holds perpendicular distance / 7.2 map units (uint8).
 DEPTH_UNITS_PER_VALUE = 7.2
 # uint8 depth value -> float32 map units, exactly `value.astype(float32) * 7.2`.
 _DEPTH_LUT = np.arange(256).astype(np.float32) * DEPTH_UNITS_PER_VALUE
@@ -172,7 +172,7 @@ class GameSession:
     # -- playing ---------------------------------------------------------------------
 
     def new_episode(self, seed: int, record: Path | None = None) -> Observation:
-        """Start an episode with engine seed `seed` (ENGINE.md: set before each episode)."""
+        """Start an episode with engine seed `seed` (docs/engine.md: set before each episode)."""
         g = self.game
         try:
             g.set_seed(int(seed))
