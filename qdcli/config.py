@@ -8,7 +8,7 @@ they find the shipped maps, and the copies `qd init DIR` writes find DIR/maps/.
 INTERFACE (shared by features, modules, agent, schedules, runner): the class and field
 names below are fixed. Below them: `load_config` (TOML -> validated `Config`),
 `override` (dotted-key changes, re-validated), `config_to_dict`/`dump_config` (the
-resolved config as TOML, for run.toml) and `config_fingerprint`.
+resolved config as TOML, for run.toml).
 
 Units: steps are learning steps (one step = `game.frameskip` tics), timeouts are tics
 (35 tics = 1 s), distances are map units, angles degrees.
@@ -17,8 +17,6 @@ Units: steps are learning steps (one step = `game.frameskip` tics), timeouts are
 from __future__ import annotations
 
 import difflib
-import hashlib
-import json
 import math
 import re
 import tomllib
@@ -949,20 +947,3 @@ def override(cfg: Config, changes: dict[str, object], *, origin: str = "override
     if new.experiment is None and cfg.experiment is not None:
         new = replace(new, experiment=cfg.experiment)  # the grid is not in config_to_dict
     return new
-
-
-def config_fingerprint(cfg: Config, module_names: tuple[str, ...] | list[str]) -> str:
-    """12 hex digits identifying the weight layout of the named modules: the action list
-    and each named module's grid (type, kinds, bins, ranges). Module order is irrelevant.
-
-    Not included: the bias feature (it is per method: pretraining adds it, the full agent
-    does not, and weights move between the two), rewards, ignore rules, schedules, fov.
-    """
-    unknown = [m for m in module_names if m not in cfg.modules]
-    if unknown:
-        raise QdError(f"unknown module {unknown[0]!r} (known: {', '.join(cfg.modules)})")
-    payload = {
-        "actions": list(cfg.game.actions),
-        "grids": {m: _grid_dict(cfg.modules[m].grid) for m in sorted(set(module_names))},
-    }
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:12]

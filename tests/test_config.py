@@ -12,6 +12,7 @@ import pytest
 import tomli_w
 from typer.testing import CliRunner
 
+from qdcli.agent.weights import module_fingerprint
 from qdcli.cli.app import app
 from qdcli.config import (
     BINARY_BUTTONS,
@@ -24,7 +25,6 @@ from qdcli.config import (
     IgnoreRule,
     ObjectGrid,
     Schedule,
-    config_fingerprint,
     config_from_dict,
     config_to_dict,
     dump_config,
@@ -492,14 +492,16 @@ def test_equality_ignores_only_the_source(thesis):
 
 
 def test_fingerprint_follows_the_weight_layout(thesis):
-    fp = config_fingerprint(thesis, ["ammo", "shooting"])
-    assert re.fullmatch(r"[0-9a-f]{12}", fp)
-    assert config_fingerprint(thesis, ["shooting", "ammo"]) == fp  # order does not matter
-    assert config_fingerprint(load_config(QUICK), ["ammo", "shooting"]) == fp
-    assert config_fingerprint(thesis, ["ammo"]) != fp
+    def fp(cfg, module):
+        return module_fingerprint(cfg.game.actions, cfg.modules[module])
+
+    ammo = fp(thesis, "ammo")
+    assert re.fullmatch(r"[0-9a-f]{16}", ammo)
+    assert fp(load_config(QUICK), "ammo") == ammo
+    assert fp(thesis, "health") != ammo  # the module's name is part of it
     finer = override(thesis, {"modules.ammo.grid.n_angle": 11})
-    assert config_fingerprint(finer, ["ammo", "shooting"]) != fp
-    assert config_fingerprint(finer, ["health"]) == config_fingerprint(thesis, ["health"])
+    assert fp(finer, "ammo") != ammo
+    assert fp(finer, "health") == fp(thesis, "health")
     # not part of the layout: rewards, ignore rules, schedules, bias
     other = override(
         thesis,
@@ -510,14 +512,9 @@ def test_fingerprint_follows_the_weight_layout(thesis):
             "agent.gamma": 0.5,
         },
     )
-    assert config_fingerprint(other, ["ammo", "shooting"]) == fp
+    assert fp(other, "ammo") == ammo
     fewer_actions = override(thesis, {"game.actions": ["ATTACK", "TURN_LEFT"]})
-    assert config_fingerprint(fewer_actions, ["ammo", "shooting"]) != fp
-
-
-def test_fingerprint_unknown_module(thesis):
-    with pytest.raises(QdError, match="unknown module 'pistol'"):
-        config_fingerprint(thesis, ["pistol"])
+    assert fp(fewer_actions, "ammo") != ammo
 
 
 # --------------------------------------------------------------------------- CLI
