@@ -34,10 +34,10 @@ import gymnasium as gym
 import numpy as np
 
 from qdcli.agent.modules import build_modules, step_events
-from qdcli.config import DEFAULT_CONFIG, MODULE_NAMES, Config, DistanceGrid, load_config
+from qdcli.config import DEFAULT_CONFIG, MODULE_NAMES, Config, load_config
 from qdcli.errors import QdError
 from qdcli.observation import Observation
-from qdcli.world.session import GameSession, RaySpec, episode_seed
+from qdcli.world.session import GameSession, episode_seed, ray_spec
 
 OBS_TYPES = ("features", "rgb")
 TICS_PER_SECOND = 35
@@ -49,12 +49,6 @@ def resolve_config(config: str | Path | Config | None) -> Config:
     if isinstance(config, Config):
         return config
     return load_config(DEFAULT_CONFIG if config is None else config)
-
-
-def ray_spec(cfg: Config) -> RaySpec | None:
-    """The depth rays the exploration module reads (None if it has no distance grid)."""
-    grid = cfg.modules["exploration"].grid if "exploration" in cfg.modules else None
-    return RaySpec.from_grid(grid) if isinstance(grid, DistanceGrid) else None
 
 
 class DoomEnv(gym.Env):
