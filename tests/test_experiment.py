@@ -17,7 +17,7 @@ from qdcli.config import MODULE_NAMES, dump_config, load_config
 from qdcli.errors import QdError
 from qdcli.run.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
 from qdcli.run.grid import Overrides, grid_status, plan_grid
-from qdcli.run.plan import read_run_toml
+from qdcli.run.run_toml import read_run_toml
 
 REPO = Path(__file__).resolve().parent.parent
 QUICK = REPO / "experiments" / "quick.toml"
@@ -343,7 +343,7 @@ def test_a_tiny_epsilon_study_draws_figure_17_and_freezes_the_other_modules(tmp_
         assert (figures / f"weights-{name}-seed0-shooting.png").is_file()  # Figure 18(c)
 
     run = root / "shooting_eps0.20"
-    assert read_run_toml(run)["run"]["set"] == {
+    assert read_run_toml(run).run["set"] == {
         "methods.finetune_modules.epsilon.start": 0.2,
         "methods.finetune_modules.epsilon.end": 0.2,
         "evaluation.every": 50_000,
