@@ -2,7 +2,7 @@
 
 A ViZDoom engine is a child process that vizdoom's C++ code starts; it ignores
 SIGTERM and keeps running, reparented to init, when its owner dies
-(ENGINE.md "Failure modes"). So every engine carries its owner's pid in its
+(docs/engine.md "Failure modes"). So every engine carries its owner's pid in its
 environment (`QD_ENGINE_OWNER`), and:
 
 - `guard_engines()`, called before every engine start, gives the calling process one

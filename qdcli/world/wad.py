@@ -7,7 +7,7 @@ size, 8-byte zero-padded name). Packing is deterministic: same lumps, same bytes
 A map is a marker lump (MAP01) followed by its data lumps: TEXTMAP ... ENDMAP (UDMF)
 or THINGS, LINEDEFS, ... (the binary formats). The engine does not refuse a file that
 is not a WAD, is truncated or lacks the asked map: it quietly plays the IWAD's own
-MAP01 (ENGINE.md "Failure modes"), so `check_map_lump` reads the directory first.
+MAP01 (docs/engine.md "Failure modes"), so `check_map_lump` reads the directory first.
 """
 
 from __future__ import annotations
