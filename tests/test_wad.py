@@ -52,7 +52,7 @@ def test_bad_lump_name_and_bad_data_raise_qderror():
 
 
 # -- refusing what is not a map before any engine starts (the engine would quietly play
-# the IWAD's own MAP01 instead: ENGINE.md "Failure modes")
+# the IWAD's own MAP01 instead: docs/engine.md "Failure modes")
 
 
 def _bad_wads(tmp_path: Path) -> dict[str, tuple[Path, str, str]]:
