@@ -96,7 +96,7 @@ def plan_baseline(
         "steps": cfg.methods["train"].steps,
         "baseline_versions": {p: _version(p) for p in ("stable-baselines3", "torch")},
     }
-    return RunPlan(run_dir, METHOD, tasks, meta)  # type: ignore[arg-type]
+    return RunPlan(run_dir, METHOD, cfg, tasks, meta)  # type: ignore[arg-type]
 
 
 def seed_done(task: BaselineTask) -> bool:

@@ -27,7 +27,8 @@ from qdcli.cli.train import (
 )
 from qdcli.config import load_config, override
 from qdcli.errors import QdError
-from qdcli.run.plan import budget_overrides, default_run_name, prepare_run_dir, seeds_from
+from qdcli.run.plan import budget_overrides, default_run_name, seeds_from
+from qdcli.run.run_toml import prepare_run_dir
 
 
 def baseline(
@@ -66,7 +67,7 @@ def baseline(
         cfg, algo, obs, map_name or cfg.methods["train"].maps[0], run_dir,
         seeds_from(seeds, seed_list, cfg.seeds),
     )  # fmt: skip
-    prepare_run_dir(plan, cfg, resume=resume, argv=["qd", *sys.argv[1:]])
+    prepare_run_dir(plan, resume=resume, argv=["qd", *sys.argv[1:]])
     todo = [t for t in plan.tasks if not sb3.seed_done(t)]
     if n_workers == 1 or len(todo) <= 1:
         for task in todo:
