@@ -457,3 +457,31 @@ def test_summary_ranks_runs_by_mean_probability_of_improvement(tmp_path):
     assert rows["agent"].tolist() == ["q_decomposition", "q_decomposition", "top_q"]
     md = summary.render_markdown(rows, pairs)
     assert "| top_q | 0.67 | 2 |" in md
+
+
+@pytest.mark.engine
+def test_the_arbitrators_grid_runs_end_to_end_and_ranks_the_four(tmp_path):
+    """experiments/arbitrators.toml at a tiny scale: 1 seed, 200 steps, 100-step episodes."""
+    from qdcli.analysis import summary
+
+    grid = Path(__file__).resolve().parent.parent / "experiments" / "arbitrators.toml"
+    timeouts = "".join(f"[maps.{m}]\ntimeout = 300\n" for m in load_config(QUICK).maps)
+    path = tmp_path / "tiny.toml"
+    path.write_text(f'base = "{grid}"\ncheckpoint_every = 100\n{timeouts}')
+    code, out = _qd("experiment", "run", path, "--results", tmp_path, "--seeds", "1",
+                    "--steps", "200", "--eval-every", "0", "--eval-episodes", "1",
+                    "--episodes", "1", "--workers", "1")  # fmt: skip
+    assert code == 0, out
+    root = tmp_path / "arbitrators"
+    runs = [f"{m}-{a}" for m in ("train", "finetune") for a in ARBITRATORS]
+    rows, pairs = summary.summarize([root / r for r in [*runs, "pretrained_only"]], n_boot=50)
+    assert rows["agent"].tolist() == [*ARBITRATORS, *ARBITRATORS, "q_decomposition"]
+    assert rows["rank"].between(1, 9).all() and len(pairs) == 9 * 8 // 2
+    for run in runs:  # each run really used its arbitrator
+        joint = load_weights(root / run / "seed=0" / "weights.npz").joint
+        assert joint == run.endswith("monolithic"), run
+        obey = read_run(root / run, "episodes")[[f"obey_{m}" for m in MODULE_NAMES]]
+        assert obey.isna().all().all() == run.endswith("monolithic"), run
+    assert not load_weights(root / "pretrain" / "seed=0" / "weights.npz").joint
+    text = (root / "summary.md").read_text()
+    assert "| monolithic |" in text and "P(> others)" in text

@@ -30,15 +30,22 @@ def test_version_and_short_help():
 
 
 def test_config_by_name_is_the_shipped_file():
-    assert config_names() == ("ablations", "epsilon_study", "medium", "quick", "thesis")
+    assert config_names() == (
+        "ablations",
+        "arbitrators",
+        "epsilon_study",
+        "medium",
+        "quick",
+        "thesis",
+    )
     assert load_config("quick") == load_config(REPO / "experiments" / "quick.toml")
     assert load_config("quick").source == str(REPO / "experiments" / "quick.toml")
     code, out = qd("config", "show", "--config", "quik")
     assert code == 2
     assert out.strip() == (
         "qd: error: 'quik': no such config file or shipped config "
-        "(shipped: ablations, epsilon_study, medium, quick, thesis; or give a path to a "
-        ".toml file)"
+        "(shipped: ablations, arbitrators, epsilon_study, medium, quick, thesis; or give a "
+        "path to a .toml file)"
     )
 
 
@@ -48,6 +55,7 @@ def test_init_copies_configs_and_maps_whose_configs_play_the_copies(tmp_path):
     mine = tmp_path / "mine"
     assert sorted(p.name for p in (mine / "experiments").iterdir()) == [
         "ablations.toml",
+        "arbitrators.toml",
         "epsilon_study.toml",
         "medium.toml",
         "quick.toml",
@@ -58,7 +66,7 @@ def test_init_copies_configs_and_maps_whose_configs_play_the_copies(tmp_path):
     assert (mine / "maps" / "validation.wad").read_bytes() == (
         maps_dir() / "validation.wad"
     ).read_bytes()
-    assert "wrote 5 configs" in out and "qd maps build --src" in out
+    assert "wrote 6 configs" in out and "qd maps build --src" in out
     cfg = load_config(mine / "experiments" / "quick.toml")  # base = thesis.toml, copied too
     assert {m.wad for m in cfg.maps.values()} == {
         str((mine / "maps" / f"{name}.wad").resolve()) for name in cfg.maps
@@ -76,7 +84,7 @@ def test_init_never_overwrites(tmp_path):
     assert code == 2 and len(out.strip().splitlines()) == 1
     first = tmp_path / "experiments" / "ablations.toml"
     assert (
-        out == f"qd: error: {first} already exists (and 18 more); qd init never overwrites a file\n"
+        out == f"qd: error: {first} already exists (and 19 more); qd init never overwrites a file\n"
     )
     assert edited.read_text() == "# mine\n"
 
@@ -89,7 +97,7 @@ def test_a_config_naming_a_shipped_base(tmp_path):
     own.write_text('base = "quik"\n')
     with pytest.raises(
         Exception,
-        match=r"base: no shipped config .quik. \(shipped: ablations, epsilon_study, medium, quick",
+        match=r"base: no shipped config .quik. \(shipped: ablations, arbitrators, epsilon_study",
     ):
         load_config(own)
 

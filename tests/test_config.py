@@ -362,8 +362,8 @@ def test_bad_file_is_one_line(tmp_path, text, problem):
 def test_missing_file(tmp_path):
     with pytest.raises(
         QdError,
-        match=r"nope\.toml: no such config file \(shipped, by name: ablations, epsilon_study, "
-        r"medium, quick, thesis\)$",
+        match=r"nope\.toml: no such config file \(shipped, by name: ablations, arbitrators, "
+        r"epsilon_study, medium, quick, thesis\)$",
     ):
         load_config(tmp_path / "nope.toml")
 
