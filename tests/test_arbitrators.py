@@ -3,12 +3,14 @@ sets, each against a plain restatement, checkpoints, weights files and the confi
 
 from __future__ import annotations
 
+import tomllib
 from functools import reduce
 from operator import add
 from pathlib import Path
 
 import numpy as np
 import pytest
+import tomli_w
 from same_run import assert_same_run
 from typer.testing import CliRunner
 
@@ -23,7 +25,7 @@ from qdcli.agent.weights import (
     save_weights,
 )
 from qdcli.cli.app import app
-from qdcli.config import ARBITRATORS, MODULE_NAMES, load_config, override
+from qdcli.config import ARBITRATORS, MODULE_NAMES, config_to_dict, load_config, override
 from qdcli.errors import QdError
 from qdcli.run.logs import read_run
 
@@ -449,7 +451,8 @@ def test_summary_ranks_runs_by_mean_probability_of_improvement(tmp_path):
         make_run(tmp_path, "c", "train", [150, 160, 170]),
     ]
     toml = runs[2] / "run.toml"
-    toml.write_text(toml.read_text() + '\n[config.agent]\narbitrator = "top_q"\n')
+    top_q = config_to_dict(override(load_config(QUICK), {"agent.arbitrator": "top_q"}))
+    toml.write_text(tomli_w.dumps({**tomllib.loads(toml.read_text()), "config": top_q}))
     rows, pairs = summary.summarize(runs, n_boot=50)
     # P(a > b) = 1, P(a > c) = 6/9 (100 loses to all three of c), P(b > c) = 0.
     assert rows["p_beats_others"].tolist() == pytest.approx([(1 + 6 / 9) / 2, 0.0, (3 / 9 + 1) / 2])
