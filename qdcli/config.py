@@ -120,13 +120,15 @@ class ModuleConfig:
 
 @dataclass(frozen=True)
 class ScoreRule:
-    """Episode score = items*picked + kills*killed + shots*shells_spent + exploration*R,
-    where R is the exploration module's reward without the living penalty."""
+    """Episode score = items*picked + kills*killed + shots*shells_spent + exploration*R
+    + survival*seconds, where R is the exploration module's reward without the living
+    penalty and seconds the episode's game time (35 tics a second)."""
 
     items: float = 0.0
     kills: float = 0.0
     shots: float = 0.0
     exploration: float = 0.0
+    survival: float = 0.0  # points per second alive: a stock scenario's "stay alive" goal
 
 
 @dataclass(frozen=True)
@@ -453,6 +455,28 @@ def _module(t: _Table, name: str) -> ModuleConfig:
 def _score(t: _Table) -> ScoreRule:
     t.only(*ScoreRule.__dataclass_fields__)
     return ScoreRule(**{k: t.number(k, default=0.0) for k in ScoreRule.__dataclass_fields__})
+
+
+def parse_score_rule(text: str) -> ScoreRule:
+    """`--score kills=100,items=10,shots=-10,survival=1`: a ScoreRule from `term=weight`
+    pairs (terms not named weigh 0). Raises QdError naming the bad part."""
+    weights: dict[str, float] = {}
+    for part in (p.strip() for p in text.split(",")):
+        name, sep, value = part.partition("=")
+        name = name.strip()
+        if not sep or name not in ScoreRule.__dataclass_fields__:
+            terms = ", ".join(ScoreRule.__dataclass_fields__)
+            raise QdError(f"--score: {part!r} is not TERM=WEIGHT with TERM one of {terms}")
+        try:
+            weight = float(value)
+        except ValueError:
+            raise QdError(f"--score: {name}: {value.strip()!r} is not a number") from None
+        if not math.isfinite(weight):
+            raise QdError(f"--score: {name}: must be finite, got {value.strip()}")
+        if name in weights:
+            raise QdError(f"--score: {name} given twice")
+        weights[name] = weight
+    return ScoreRule(**weights)
 
 
 def _map(t: _Table, name: str) -> MapConfig:

@@ -578,3 +578,38 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, args, problem):
     assert len(lines) == 1, result.output
     assert lines[0].startswith("qd: error: ") and problem in lines[0]
     assert "Traceback" not in result.output
+
+
+# ------------------------------------------------------------------ --score rules
+
+
+def test_score_rule_from_text_and_its_errors():
+    from qdcli.config import ScoreRule, parse_score_rule
+
+    assert parse_score_rule("kills=100, items=10,shots=-10,survival=0.5") == ScoreRule(
+        items=10.0, kills=100.0, shots=-10.0, survival=0.5
+    )
+    assert parse_score_rule("survival=1") == ScoreRule(survival=1.0)
+    for text, words in (
+        ("frags=3", "'frags=3' is not TERM=WEIGHT"),
+        ("kills", "'kills' is not TERM=WEIGHT"),
+        ("kills=lots", "kills: 'lots' is not a number"),
+        ("kills=inf", "kills: must be finite"),
+        ("kills=1,kills=2", "kills given twice"),
+    ):
+        with pytest.raises(QdError, match=re.escape(words)):
+            parse_score_rule(text)
+
+
+def test_the_survival_term_counts_seconds_and_adds_nothing_when_unset():
+    from dataclasses import replace
+
+    from qdcli.config import ScoreRule
+    from qdcli.run.episode import EpisodeTally
+
+    cfg = load_config(THESIS)
+    m = cfg.maps["validation"]
+    tally = EpisodeTally(kills=3, shots=5)
+    assert tally.score(m, 700) == 300.0  # 100 per kill, nothing for time
+    timed = replace(m, score=ScoreRule(kills=100.0, shots=-10.0, survival=2.0))
+    assert tally.score(timed, 700) == 300.0 - 50.0 + 2.0 * 20.0  # 700 tics = 20 s

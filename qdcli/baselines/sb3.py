@@ -217,7 +217,9 @@ class _EpisodeRecorder(gym.Wrapper):
             "step_start": self._start,
             "step_end": self.total_steps,
             "steps": self.total_steps - self._start,
-            "score": t.score(self.map_cfg),
+            "score": t.score(
+                self.map_cfg, (self.total_steps - self._start) * self.task.config.game.frameskip
+            ),
             "reward": float(self._rewards.sum()),
             "kills": t.kills,
             "shots": t.shots,
@@ -265,7 +267,7 @@ def _evaluate(model, env, task: BaselineTask, eval_index: int, train_step: int) 
                 "train_step": train_step,
                 "eval_episode": i,
                 "map": cfg.evaluation.map,
-                "score": tally.score(cfg.maps[cfg.evaluation.map]),
+                "score": tally.score(cfg.maps[cfg.evaluation.map], steps * cfg.game.frameskip),
                 "kills": tally.kills,
                 "steps": steps,
                 "end_reason": info.get("end_reason") or "timeout",

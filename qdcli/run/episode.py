@@ -18,6 +18,8 @@ from qdcli.config import MapConfig
 from qdcli.run.trace import TraceRow, default_trace_path, write_trace
 from qdcli.world.session import GameSession, resolve_wad
 
+TICRATE = 35  # engine tics per second
+
 
 @dataclass
 class EpisodeTally:
@@ -39,13 +41,15 @@ class EpisodeTally:
         if explorer is not None:
             self.exploration += explorer.exploration_progress
 
-    def score(self, map_cfg: MapConfig) -> float:
+    def score(self, map_cfg: MapConfig, tics: int) -> float:
+        """The map's score rule applied to the tally, `tics` engine tics into the episode."""
         rule = map_cfg.score
         return (
             rule.items * (self.health + self.armor + self.ammo)
             + rule.kills * self.kills
             + rule.shots * self.shots
             + rule.exploration * self.exploration
+            + rule.survival * (tics / TICRATE)  # 0 unless asked: adds exactly 0.0
         )
 
 
@@ -88,7 +92,7 @@ def play_episode(
         tally.add(ev, explorer)
         if record is not None:
             top = _top_module(agent, features, a)
-            score = tally.score(session.map)
+            score = tally.score(session.map, (steps + 1) * session.frameskip)
             trace.append(TraceRow(steps, session.episode_tic(), a, actions[a], top, score))
         obs = obs2
         steps += 1
@@ -103,7 +107,7 @@ def play_episode(
         write_trace(default_trace_path(record), meta, trace)
     return {
         "map": session.map.name,
-        "score": tally.score(session.map),
+        "score": tally.score(session.map, steps * session.frameskip),
         "kills": tally.kills,
         "steps": steps,
         "end_reason": obs.end_reason,

@@ -284,7 +284,7 @@ class _Seed:
             "step_start": step_start,
             "step_end": st.phase_step,
             "steps": st.phase_step - step_start,
-            "score": tally.score(map_cfg),
+            "score": tally.score(map_cfg, (st.phase_step - step_start) * session.frameskip),
             "reward": float(np.sum(module_reward)),
             "kills": tally.kills,
             "shots": tally.shots,
