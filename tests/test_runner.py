@@ -7,14 +7,17 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 from same_run import assert_same_run, frames
 from typer.testing import CliRunner
 
 from qdcli.agent.weights import load_weights
 from qdcli.cli.app import app
+from qdcli.config import load_config
 from qdcli.run.events import read_events
 from qdcli.run.logs import read_run
 
@@ -395,6 +398,38 @@ def test_evaluate_plays_any_wad_and_refuses_weights_of_another_grid(tmp_path):
     evs = read_run(tmp_path / "own-wad", "evals")
     assert set(evs["map"]) == {"shooting_practice"} and len(evs) == 2
     assert (evs.score == 100 * evs.kills).all()
+    # --score: the user's rule, a survival term included, scores the same map; it is
+    # written into the run's run.toml.
+    code, out = qd(
+        "evaluate",
+        "--config",
+        QUICK,
+        "--weights",
+        weights,
+        "--map",
+        "maps/shooting_practice.wad",
+        "--score",
+        "kills=50,survival=2",
+        "--episodes",
+        "2",
+        "--results",
+        tmp_path,
+        "--name",
+        "own-rule",
+        "--workers",
+        "1",
+    )
+    assert code == 0, out
+    ruled = read_run(tmp_path / "own-rule", "evals")
+    frameskip = load_config(QUICK).game.frameskip
+    expected = 50 * ruled.kills + 2.0 * ruled.steps * frameskip / 35
+    assert np.allclose(ruled.score, expected) and (ruled.score > 50 * ruled.kills).all()
+    assert tomllib.loads((tmp_path / "own-rule" / "run.toml").read_text())["run"]["score"] == {
+        "kills": 50.0,
+        "survival": 2.0,
+    }
+    code, out = qd("evaluate", "--config", QUICK, "--weights", weights, "--score", "frags=1")
+    assert code == 2 and "--score: 'frags=1' is not TERM=WEIGHT" in out
     # The same weights under a config whose shooting grid differs: refused, one line.
     other = tmp_path / "other.toml"
     other.write_text(f'base = "{Path(QUICK).resolve()}"\n[modules.shooting.grid]\nn_angle = 9\n')

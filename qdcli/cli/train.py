@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Annotated
 
@@ -12,7 +12,14 @@ import typer
 
 from qdcli.cli.display import RunDisplay
 from qdcli.config import DEFAULT_CONFIG as CONFIG_NAME
-from qdcli.config import MAP_NAMES, MODULE_NAMES, Config, load_config, override
+from qdcli.config import (
+    MAP_NAMES,
+    MODULE_NAMES,
+    Config,
+    load_config,
+    override,
+    parse_score_rule,
+)
 from qdcli.errors import QdError
 from qdcli.run.backends import check_backend
 from qdcli.run.execute import execute
@@ -278,6 +285,15 @@ def evaluate(
         str, typer.Option("--map", help="Map name or a WAD file path.")
     ] = "validation",
     lump: Annotated[str, typer.Option("--lump", help="Map lump inside a WAD file.")] = "MAP01",
+    score: Annotated[
+        str | None,
+        typer.Option(
+            "--score",
+            help="The episode score, as TERM=WEIGHT pairs of items, kills, shots, "
+            "exploration and survival (points per second alive), e.g. kills=100,survival=1 "
+            "(default: the map's rule; 100 per kill on a WAD file).",
+        ),
+    ] = None,
     episodes: Annotated[
         int | None,
         typer.Option(
@@ -317,6 +333,8 @@ def evaluate(
         raise QdError(
             f"--map: unknown map {map_name!r} (known: {', '.join(MAP_NAMES)}, or a .wad path)"
         )
+    if score is not None:  # the rule is kept in run.toml's [run] table (plan meta)
+        map_cfg = replace(map_cfg, score=parse_score_rule(score))
     if episodes is not None and episodes < 1:
         raise QdError(f"--episodes: must be >= 1, got {episodes}")
     eps = cfg.evaluation.epsilon if epsilon is None else epsilon

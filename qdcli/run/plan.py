@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from qdcli.config import MODULE_NAMES, Config, MapConfig, ScoreRule
@@ -223,7 +223,13 @@ def plan_evaluation(
     )
     for task in tasks:
         check_eval_task(task)
-    meta = {"weights": str(source), "map": map_cfg.name, "episodes": episodes, "epsilon": epsilon}
+    meta = {
+        "weights": str(source),
+        "map": map_cfg.name,
+        "episodes": episodes,
+        "epsilon": epsilon,
+        "score": {k: v for k, v in asdict(map_cfg.score).items() if v},  # the rule played by
+    }
     return RunPlan(run_dir, "evaluate", cfg, tasks, meta)
 
 
