@@ -251,7 +251,7 @@ def bench(
     aggregate steps/s and efficiency over that many pinned worker processes.
     """
     from qdcli.config import load_config
-    from qdcli.run.bench import parse_workers, run_bench, run_scaling
+    from qdcli.run.bench import measure_eval_offload, parse_workers, run_bench, run_scaling
 
     cfg = load_config(config)
     if map_name not in cfg.maps:
@@ -262,6 +262,8 @@ def bench(
     result = run_bench(cfg, map_name, steps)
     if counts is not None:
         result["scaling"] = run_scaling(cfg, map_name, steps, counts)
+        if counts[-1] >= 2:  # an eval-heavy seed, evaluations inline vs one spare worker
+            result["eval_offload"] = measure_eval_offload(cfg, steps, steps // 4, 5)
     if as_json:
         typer.echo(json.dumps(result))
         return
@@ -269,7 +271,7 @@ def bench(
     t.add_column("measurement")
     t.add_column("value", justify="right")
     for k, v in result.items():
-        if k != "scaling":
+        if k not in ("scaling", "eval_offload"):
             t.add_row(k, str(v))
     console = Console()
     console.print(t)
@@ -285,6 +287,13 @@ def bench(
                 f"{row['efficiency']:.3f}",
             )
         console.print(s)
+    if "eval_offload" in result:
+        e = result["eval_offload"]
+        console.print(
+            f"eval-heavy seed ({e['steps']} steps, {e['eval_episodes']} evaluation episodes "
+            f"every {e['eval_every']}): inline {e['inline_s']} s, evaluations on a spare "
+            f"worker {e['spare_workers_s']} s (x{e['speedup']})"
+        )
 
 
 def register(app: typer.Typer) -> None:

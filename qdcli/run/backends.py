@@ -14,6 +14,8 @@ local (default)
     memory, an engine segfault) breaks the whole pool: the seeds not yet finished
     are resubmitted on a fresh pool, each resuming from its last checkpoint, at most
     `MAX_POOL_RESTARTS` times. With one worker the seeds run in this process.
+    With more workers than seeds, the spare workers evaluate the seeds' frozen
+    weights while they train (eval_pool.py).
     Workers die with the qd process (PR_SET_PDEATHSIG), and engines with their
     worker (world/engine_guard.py): a `kill -9` of qd leaves nothing running.
 
@@ -65,6 +67,7 @@ from pathlib import Path
 from qdcli.errors import QdError
 from qdcli.run.checkpoint import checkpoint_path, load_checkpoint
 from qdcli.run.cores import available_cores, claim_core, core_slot
+from qdcli.run.eval_pool import share_spare_workers
 from qdcli.run.events import append_event
 from qdcli.run.logs import seed_dir
 from qdcli.run.progress import Progress
@@ -125,12 +128,12 @@ def run_tasks(
 
 def _run_one(task: Task, core: int | None, progress) -> None:
     """What every worker process (pool or Ray) does for one task."""
-    _prepare_worker_process()
+    prepare_worker_process()
     _note_start(task, core)
     run_seed(with_core(task, core), progress)
 
 
-def _prepare_worker_process() -> None:
+def prepare_worker_process() -> None:
     """Before this worker starts engines: no file descriptor of the worker is
     inherited by them. A pool worker's liveness pipe and a Ray worker's sockets would
     otherwise stay open in an engine, and the pool (or raylet) would not notice the
@@ -143,7 +146,7 @@ def _prepare_worker_process() -> None:
     reap_orphan_engines()
 
 
-def _die_with_parent(parent: int) -> None:
+def die_with_parent(parent: int) -> None:
     """SIGKILL this worker as soon as its parent (the qd process) dies: an orphaned
     worker would train on with nobody to report to, then hang. Linux only."""
     with contextlib.suppress(OSError, AttributeError):
@@ -198,6 +201,8 @@ def _one_line(err: BaseException) -> str:
 
 
 def _run_local(tasks, workers: int, on_progress) -> None:
+    workers = min(workers, len(available_cores()))
+    tasks = share_spare_workers(tasks, workers - len(tasks))  # more workers than seeds
     workers = max(1, min(workers, len(tasks)))
     if workers == 1:
         _run_inline(tasks, on_progress)
@@ -264,7 +269,7 @@ def _run_inline(tasks, on_progress) -> None:
 
 def _init_worker(parent: int, progress_q) -> None:
     global _worker_core, _worker_progress
-    _die_with_parent(parent)
+    die_with_parent(parent)
     _worker_progress = progress_q
     claim = claim_core()  # the slot's lock fd stays open until this worker exits
     if claim is not None:

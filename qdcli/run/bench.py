@@ -331,3 +331,38 @@ def run_scaling(cfg: Config, map_name: str, steps: int, counts: list[int]) -> li
     for row in rows:
         row["efficiency"] = round(row["steps_per_s"] / (row["workers"] * single), 3)
     return [r for r in rows if r["workers"] in counts]
+
+
+# ------------------------------------------------------ evaluation off the critical path
+
+
+def measure_eval_offload(cfg: Config, steps: int, eval_every: int, eval_episodes: int) -> dict:
+    """Wall time of one eval-heavy seed (`qd train`, evaluation on validation every
+    `eval_every` steps) with its evaluations inline, then on one spare worker
+    (eval_pool.py); engine start-up included, since offloading starts a second engine."""
+    from qdcli.run.cores import core_slot
+    from qdcli.run.plan import method_phases
+    from qdcli.run.seed_loop import run_seed
+    from qdcli.run.tasks import SeedTask
+
+    if len(os.sched_getaffinity(0)) < 2:
+        raise QdError("bench: evaluation offloading needs 2 cores")
+    cfg = replace(cfg, checkpoint_every=10**9)
+    phase = replace(method_phases(cfg, "train")[0], steps=steps)
+    walls = {}
+    for label, spare in (("inline_s", 0), ("spare_workers_s", 1)):
+        with tempfile.TemporaryDirectory() as tmp, core_slot() as core:
+            task = SeedTask(
+                Path(tmp), "bench", "train", 0, cfg, (phase,),
+                eval_every, eval_episodes, 0.0, core=core, eval_workers=spare,
+            )  # fmt: skip
+            t0 = time.perf_counter()
+            run_seed(task)
+            walls[label] = round(time.perf_counter() - t0, 2)
+    return {
+        "steps": steps,
+        "eval_every": eval_every,
+        "eval_episodes": eval_episodes,
+        **walls,
+        "speedup": round(walls["inline_s"] / walls["spare_workers_s"], 3),
+    }

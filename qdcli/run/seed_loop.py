@@ -33,14 +33,8 @@ from qdcli.config import MODULE_NAMES
 from qdcli.errors import EngineCrash, QdError
 from qdcli.run.checkpoint import Checkpoint, checkpoint_path, load_checkpoint, save_checkpoint
 from qdcli.run.episode import EpisodeTally, explorer_module
-from qdcli.run.evaluation import (
-    EvalPoint,
-    SessionFactory,
-    eval_rng,
-    evaluate_agent,
-    frozen_agent,
-    run_evaluation,
-)
+from qdcli.run.eval_pool import EvalPool, evaluate_point
+from qdcli.run.evaluation import SessionFactory, frozen_agent, run_evaluation
 from qdcli.run.events import append_event
 from qdcli.run.logs import EPISODES, EVALS, log_path, read_log, seed_dir, write_log
 from qdcli.run.progress import Progress, ProgressFn
@@ -95,6 +89,9 @@ class _Seed:
         self.attack = self.cfg.game.actions.index("ATTACK")
         self.total = total_steps(task)
         self.restarts = 0
+        # Spare workers: evaluations run there while training goes on (eval_pool.py).
+        self.evals: EvalPool | None = None
+        self.phase: Phase | None = None  # the phase running (progress of late evaluations)
 
     # -- sessions ----------------------------------------------------------------------
 
@@ -130,6 +127,7 @@ class _Seed:
         return st
 
     def save_state(self, st: _SeedState, agent: QDecompositionAgent | None) -> None:
+        self._collect_evals(st, wait=True)  # a checkpoint never names a running evaluation
         write_log(log_path(self.task.run_dir, self.task.seed, EPISODES), st.episode_rows, EPISODES)
         write_log(log_path(self.task.run_dir, self.task.seed, EVALS), st.eval_rows, EVALS)
         ckpt = Checkpoint(
@@ -144,12 +142,24 @@ class _Seed:
 
     def run(self) -> None:
         self.dir.mkdir(parents=True, exist_ok=True)
+        if self.task.eval_workers and self.task.eval_episodes > 0:
+            self.evals = EvalPool(self.task.eval_workers)
+            append_event(self.dir, f"evaluations on {self.task.eval_workers} spare worker(s)")
+        try:
+            self._run_restarting()
+        finally:
+            if self.evals is not None:
+                self.evals.close()
+
+    def _run_restarting(self) -> None:
         while True:
             try:
                 self._run_from_checkpoint()
                 return
             except EngineCrash as err:
                 self.close()
+                if self.evals is not None:
+                    self.evals.discard()
                 self.restarts += 1
                 append_event(
                     self.dir,
@@ -199,16 +209,22 @@ class _Seed:
     ) -> None:
         every = self.task.eval_every
         ckpt_every = max(1, self.cfg.checkpoint_every)
+        self.phase = phase
+        # Inline, a checkpoint follows each evaluation so that a resume does not redo
+        # it; offloaded, that checkpoint would wait for it, so only the cadence counts.
+        save_after_eval = self.evals is None
         if st.phase_step == 0 and st.eval_index == 0:
             self._evaluate(phase, agent, st)
-            self.save_state(st, agent)
+            if save_after_eval:
+                self.save_state(st, agent)
         next_ckpt = (st.phase_step // ckpt_every + 1) * ckpt_every
         episode_in_phase = sum(1 for r in st.episode_rows if r["phase"] == phase.name)
         while st.phase_step < phase.steps:
             map_name = map_for_episode(phase, episode_in_phase)
             evaluated = self._train_episode(phase, modules, agent, st, map_name, every)
             episode_in_phase += 1
-            if st.phase_step >= next_ckpt or evaluated:
+            self._collect_evals(st)
+            if st.phase_step >= next_ckpt or (evaluated and save_after_eval):
                 self.save_state(st, agent)
                 next_ckpt = (st.phase_step // ckpt_every + 1) * ckpt_every
         # A final evaluation at the end of the phase, unless one just ran there.
@@ -306,25 +322,25 @@ class _Seed:
         return evaluated
 
     def _evaluate(self, phase: Phase, agent: QDecompositionAgent, st: _SeedState) -> None:
-        """Frozen weights, `eval_episodes` episodes on the phase's evaluation map. Its
-        own module instances, since an evaluation may run in the middle of a training
-        episode."""
+        """Frozen weights, `eval_episodes` episodes on the phase's evaluation map
+        (`evaluate_point`): here, or on a spare worker while training goes on."""
         modules, player = self._evaluated_agent(phase, agent)
-        t = self.task
-        rows = evaluate_agent(
-            lambda: self.session(phase.eval_map),
-            modules,
-            player,
-            self.attack,
-            EvalPoint(t.run, t.method, t.seed, phase.name, st.eval_index, st.phase_step),
-            episodes=t.eval_episodes,
-            epsilon=t.eval_epsilon,
-            rng=eval_rng(t.seed, st.phase_index, st.eval_index),
-        )
-        st.eval_rows.extend(rows)
-        scores = [r["score"] for r in rows]
+        point = (self.task, phase, st.phase_index, st.eval_index, st.phase_step)
         st.eval_index += 1
-        self._report(st, phase=phase, last_eval=float(np.mean(scores)) if scores else None)
+        if self.evals is not None:
+            self.evals.submit(*point, modules, player)
+            return
+        rows = evaluate_point(*point, modules, player, self.session)
+        st.eval_rows += rows
+        self._report(st, phase=phase, last_eval=_mean_score(rows))
+
+    def _collect_evals(self, st: _SeedState, *, wait: bool = False) -> None:
+        """Offloaded evaluations finished so far (all with wait), in submission order."""
+        if self.evals is None:
+            return
+        for rows in self.evals.collect(wait=wait):
+            st.eval_rows += rows
+            self._report(st, phase=self.phase, last_eval=_mean_score(rows))
 
     def _evaluated_agent(
         self, phase: Phase, agent: QDecompositionAgent
@@ -422,6 +438,10 @@ def run_seed(
         run_evaluation(task, progress, session_factory=session_factory)
     else:
         _Seed(task, progress, session_factory).run()
+
+
+def _mean_score(rows: list[dict]) -> float | None:
+    return float(np.mean([r["score"] for r in rows])) if rows else None
 
 
 def _read_rows(path: Path) -> list[dict]:

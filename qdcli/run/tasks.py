@@ -49,6 +49,7 @@ class SeedTask:
     eval_episodes: int
     eval_epsilon: float
     core: int | None = None
+    eval_workers: int = 0  # spare worker processes for its evaluations (eval_pool.py)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,69 @@
+"""Evaluations on spare workers: the same evals.parquet, row for row, as inline."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from same_run import assert_same_run
+from typer.testing import CliRunner
+
+from qdcli.cli.app import app
+from qdcli.run.backends import available_cores
+from qdcli.run.eval_pool import share_spare_workers
+from qdcli.run.logs import read_log
+from qdcli.run.tasks import EvalTask, SeedTask
+
+REPO = Path(__file__).resolve().parent.parent
+runner = CliRunner()
+
+# Episodes end within 100 steps; evaluations at 0, 300, 600 (mid-episode) and 700, with
+# a checkpoint at 400 that must wait for the evaluation at 300.
+TINY = f"""
+base = "{REPO / "experiments" / "quick.toml"}"
+checkpoint_every = 400
+[maps.deathmatch_practice]
+timeout = 300
+[maps.validation]
+timeout = 300
+"""
+ARGS = ("--seeds", "1", "--steps", "700", "--eval-every", "300", "--eval-episodes", "2")
+
+
+def _train(cfg: Path, results: Path, name: str, workers: int) -> Path:
+    args = ["train", "--config", cfg, "--results", results, "--name", name, *ARGS]
+    result = runner.invoke(app, [str(a) for a in [*args, "--workers", workers]])
+    assert result.exit_code == 0, result.output
+    return results / name
+
+
+@pytest.mark.engine
+@pytest.mark.skipif(len(available_cores()) < 2, reason="needs a spare core")
+def test_offloaded_evaluations_give_the_inline_rows(tmp_path):
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY)
+    inline = _train(cfg, tmp_path, "inline", 1)
+    offloaded = _train(cfg, tmp_path, "offloaded", 2)  # one seed, one spare core
+    events = (offloaded / "seed=0" / "events.log").read_text()
+    assert "evaluations on 1 spare worker(s)" in events
+    assert "spare worker" not in (inline / "seed=0" / "events.log").read_text()
+    a = read_log(inline / "seed=0" / "evals.parquet")
+    b = read_log(offloaded / "seed=0" / "evals.parquet")
+    assert [(r["eval_index"], r["train_step"], r["eval_episode"]) for r in a] == [
+        (i, step, e) for i, step in enumerate([0, 300, 600, 700]) for e in range(2)
+    ]
+    assert [r["score"] for r in a] == [r["score"] for r in b]
+    assert_same_run(inline, offloaded)  # every column but wall_s, both logs and weights
+
+
+def _seed_task(seed: int, eval_episodes: int = 2) -> SeedTask:
+    return SeedTask(Path("r"), "r", "train", seed, None, (), 100, eval_episodes, 0.0)
+
+
+def test_spare_workers_go_round_robin_to_evaluating_seeds():
+    tasks = [_seed_task(0), _seed_task(1, eval_episodes=0), _seed_task(2)]
+    assert [t.eval_workers for t in share_spare_workers(tasks, 3)] == [2, 0, 1]
+    assert [t.eval_workers for t in share_spare_workers(tasks, 1)] == [1, 0, 0]
+    assert share_spare_workers(tasks, 0) == tasks
+    evaluate = EvalTask(Path("r"), "r", 0, None, Path("w"), None, 1, 0.0)
+    assert share_spare_workers([evaluate], 3) == [evaluate]
