@@ -22,6 +22,7 @@ from qdcli.run import backends as parallel
 from qdcli.run import cores
 from qdcli.run.bench import parse_workers, run_scaling
 from qdcli.run.checkpoint import checkpoint_path, load_checkpoint
+from qdcli.run.ship import STAGING_ENV
 from qdcli.world.engine_guard import engines_of
 
 REPO = Path(__file__).resolve().parent.parent
@@ -48,11 +49,19 @@ def tiny(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def ray_instance():
-    """One local Ray instance (2 CPUs) for the whole module: start-up costs seconds."""
+def worker_root(tmp_path_factory) -> Path:
+    """Where Ray workers stage their seed folders: not the driver's results folder."""
+    return tmp_path_factory.mktemp("worker-root")
+
+
+@pytest.fixture(scope="module")
+def ray_instance(worker_root):
+    """One local Ray instance (2 CPUs) for the whole module: start-up costs seconds.
+    Its workers write under their own root, as on nodes without a shared folder."""
     ray = pytest.importorskip("ray")
     ray.init(
         num_cpus=2,
+        runtime_env={"env_vars": {STAGING_ENV: str(worker_root)}},
         include_dashboard=False,
         log_to_driver=False,
         logging_level="ERROR",
@@ -84,9 +93,19 @@ def test_the_reference_run_is_a_real_run(reference):
     assert len(evs) == 2 * 3
 
 
-def test_ray_gives_the_same_logs_and_weights_as_local(ray_instance, reference, tiny, tmp_path):
+def test_ray_gives_the_same_logs_and_weights_as_local(
+    ray_instance, worker_root, reference, tiny, tmp_path
+):
     run = train(tiny, tmp_path, "ray", "--backend", "ray")
     assert sorted(p.name for p in run.iterdir()) == ["run.lock", "run.toml", "seed=0", "seed=1"]
+    for seed in (0, 1):  # written in the workers' own folder, shipped back by the driver
+        events = (run / f"seed={seed}" / "events.log").read_text()
+        assert f"in {worker_root}/ray-seed{seed}-" in events, events
+        names = sorted(p.name for p in (run / f"seed={seed}").iterdir())
+        assert names == [
+            "checkpoint.npz", "episodes.parquet", "evals.parquet", "events.log", "weights.npz"
+        ]  # fmt: skip
+    assert list(worker_root.iterdir()) == []  # staging folders removed
     assert_same_run(reference, run)
     eps, _ = frames(run)
     assert len(eps) == len(frames(reference)[0]) >= 2 * 12  # several episodes per seed

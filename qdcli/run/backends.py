@@ -32,16 +32,11 @@ ray
     forget); the driver drains it a few times a second into the same display as the
     local backend.
 
-Where results land: the same `results/<run>/seed=<k>/` layout with either backend,
-because the seed task itself writes its seed folder (logs, checkpoint, weights)
-under the run directory, whose path is made absolute before the task is sent. With
-Ray this needs the results folder on a filesystem every node sees at the same path
-(NFS or similar; always true for a local Ray instance). A task checks that it sees
-the run's run.toml and otherwise fails with one line saying so. A cluster without
-a shared filesystem would need each task to write to a node-local staging folder
-and return the seed folder's files (plus receive the checkpoint and, for finetune,
-the --from weights, with the task) so the driver writes them; that is not built:
-a retry on another node could then only resume from what the driver holds.
+Where results land: the same `results/<run>/seed=<k>/` layout with either backend.
+Local workers write their seed folder in place. A Ray task writes to a node-local
+staging folder and ships the seed folder's files back to the driver after each
+checkpoint and at the end (ship.py); the driver writes them into the run, and a task
+Ray retries starts from the last files shipped, so no node needs the results folder.
 Every node also needs qdcli installed (same version) with its maps.
 
 Each seed's events.log says where it ran: host, pid and core of the worker that
@@ -72,6 +67,7 @@ from qdcli.run.events import append_event
 from qdcli.run.logs import seed_dir
 from qdcli.run.progress import Progress
 from qdcli.run.seed_loop import run_seed
+from qdcli.run.ship import folder_files, input_files, seed_key, staged, write_files
 from qdcli.run.tasks import EvalTask, SeedTask, with_core
 from qdcli.world.engine_guard import reap_orphan_engines
 
@@ -305,22 +301,29 @@ def _import_ray():
     return ray
 
 
-def _ray_work(task: Task, sink) -> None:
-    """The body of one Ray task (runs on a worker node)."""
-    if not (task.run_dir / "run.toml").is_file():
-        raise QdError(
-            f"{socket.gethostname()}: cannot see {task.run_dir}/run.toml; --backend ray "
-            "needs the results folder on a filesystem shared by every node, at the same path"
-        )
-    with core_slot() as core:
+def _ray_work(task: Task, sink, inputs: dict[str, bytes]) -> None:
+    """The body of one Ray task (runs on a worker node): in a node-local staging
+    folder, shipping the seed folder back through `sink` (ship.py)."""
+    ray = _import_ray()
+    key = seed_key(task)
+
+    def send(files: dict[str, bytes]) -> None:
+        ray.get(sink.ship.remote(key, files))
+
+    start = ray.get(sink.files.remote(key))
+    with (
+        core_slot() as core,
+        staged(task, start, inputs, send, sink.put.remote) as (local, progress),
+    ):
         if core is None and isinstance(task, SeedTask):
-            append_event(seed_dir(task.run_dir, task.seed), "no free core slot: running unpinned")
+            append_event(seed_dir(local.run_dir, task.seed), "no free core slot: running unpinned")
         try:
-            _run_one(task, core, sink.put.remote)
+            _run_one(local, core, progress)
         except QdError:
             raise
         except Exception as err:
             raise QdError(_one_line(err)) from None
+        progress.final()
 
 
 @functools.cache
@@ -329,14 +332,32 @@ def _ray_remotes():
 
     @ray.remote(num_cpus=0)
     class ProgressSink:
+        """Progress records, and the latest shipped files of each seed folder (keyed by
+        its path on the driver): what the driver writes, and where a retry resumes."""
+
         def __init__(self) -> None:
             self.items: list[Progress] = []
+            self.latest: dict[str, dict[str, bytes]] = {}
+            self.unwritten: dict[str, dict[str, bytes]] = {}
 
         def put(self, p: Progress) -> None:
             self.items.append(p)
 
         def drain(self) -> list[Progress]:
             out, self.items = self.items, []
+            return out
+
+        def keep(self, key: str, files: dict[str, bytes]) -> None:
+            self.latest[key] = files
+
+        def ship(self, key: str, files: dict[str, bytes]) -> None:
+            self.latest[key] = self.unwritten[key] = files
+
+        def files(self, key: str) -> dict[str, bytes]:
+            return self.latest.get(key, {})
+
+        def drain_files(self) -> dict[str, dict[str, bytes]]:
+            out, self.unwritten = self.unwritten, {}
             return out
 
     work = ray.remote(num_cpus=1, max_retries=MAX_WORKER_RETRIES)(_ray_work)
@@ -377,14 +398,19 @@ def _run_ray(tasks, workers: int | None, on_progress, address: str | None) -> No
         failures: list[str] = []
 
         def drain() -> None:
+            for key, files in ray.get(sink.drain_files.remote()).items():
+                write_files(Path(key), files)
             for p in ray.get(sink.drain.remote()):
                 on_progress(p)
+
+        for t in todo:  # what the driver holds already (--resume) is where a task starts
+            ray.get(sink.keep.remote(seed_key(t), folder_files(Path(seed_key(t)))))
 
         try:
             while todo or refs:
                 while todo and len(refs) < limit:
                     t = todo.pop(0)
-                    refs[work.remote(t, sink)] = t
+                    refs[work.remote(t, sink, input_files(t))] = t
                 done, _ = ray.wait(list(refs), num_returns=1, timeout=0.2)
                 drain()
                 for ref in done:
