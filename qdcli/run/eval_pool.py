@@ -4,7 +4,7 @@ An evaluation point plays `eval_episodes` frozen-weights episodes; its generator
 derived from (seed, phase index, evaluation index) and its engine seeds from (seed,
 episode index), so where and when it runs cannot change its rows. `evaluate_point` is
 that computation; the seed loop calls it inline, or hands a frozen copy of the agent
-(pickled at submission, so training may go on mutating the original) to an
+(copied at submission, so training may go on changing the original) to an
 `EvalPool`: spawn processes that each hold a core slot (cores.py) for their life
 and keep one engine per map. Rows come back in submission order (`collect`), so
 evals.parquet is the same file, row for row, as inline.
@@ -19,9 +19,9 @@ and at the end of a phase).
 
 from __future__ import annotations
 
+import copy
 import multiprocessing as mp
 import os
-import pickle
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -82,7 +82,7 @@ def _init_evaluator(parent: int) -> None:
 def _evaluate_in_worker(
     task: SeedTask, phase: Phase, phase_index: int, eval_index: int, train_step: int, frozen
 ) -> list[dict]:
-    modules, agent = pickle.loads(frozen)  # bytes pickled by this run's own seed process
+    modules, agent = frozen
 
     def session_for(map_name: str) -> GameSession:
         if map_name not in _sessions:
@@ -106,13 +106,17 @@ class EvalPool:
     order."""
 
     def __init__(self, workers: int) -> None:
-        self._pool = ProcessPoolExecutor(
-            workers,
+        self._workers = workers
+        self._pool = self._start()
+        self._pending: list[Future] = []
+
+    def _start(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(
+            self._workers,
             mp_context=mp.get_context("spawn"),
             initializer=_init_evaluator,
             initargs=(os.getpid(),),
         )
-        self._pending: list[Future] = []
 
     def submit(
         self,
@@ -124,10 +128,13 @@ class EvalPool:
         modules: list[Module],
         agent: QDecompositionAgent,
     ) -> None:
-        # Pickled now: training goes on changing `agent`.
-        frozen = pickle.dumps((modules, agent), protocol=5)
+        # Copied now: training goes on changing `agent` (the pool sends it later).
+        frozen = copy.deepcopy((modules, agent))
         args = (task, phase, phase_index, eval_index, train_step, frozen)
-        self._pending.append(self._pool.submit(_evaluate_in_worker, *args))
+        try:
+            self._pending.append(self._pool.submit(_evaluate_in_worker, *args))
+        except BrokenProcessPool:
+            raise EngineCrash("an evaluation worker died") from None
 
     def collect(self, *, wait: bool = False) -> list[list[dict]]:
         """The rows of each finished evaluation point at the head of the queue (every
@@ -142,13 +149,14 @@ class EvalPool:
         return out
 
     def discard(self) -> None:
-        """Forget submitted evaluations (the seed restarts from its checkpoint)."""
-        for fut in self._pending:
-            fut.cancel()
+        """Forget submitted evaluations and start fresh evaluators (the seed restarts
+        from its checkpoint after a crash, perhaps of an evaluator)."""
         self._pending.clear()
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        self._pool = self._start()
 
     def close(self) -> None:
-        self.discard()
+        self._pending.clear()
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
