@@ -155,7 +155,10 @@ def test_a_load_timeout_leaves_no_engine(tmp_path, monkeypatch):
     sampler.start()
     try:
         caught = False  # a timeout fired while the check's engine was running
-        for timeout in (0.5, 0.8, 1.0, 1.2, 1.4, 1.6, 2.0, 2.5, 3.0, 4.0):
+        # Fine steps first: on an idle machine the engine loads in well under a second,
+        # so the window in which a timeout can catch it running is short.
+        steps = [round(0.05 * i, 2) for i in range(1, 13)] + [0.8, 1.0, 1.2, 1.6, 2.0, 3.0, 4.0]
+        for timeout in steps:
             seen.clear()
             try:
                 check_map(wad, "MAP01", timeout_s=timeout)

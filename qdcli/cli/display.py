@@ -9,6 +9,7 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
+from qdcli.errors import QdError
 from qdcli.run.progress import Progress
 
 
@@ -65,7 +66,7 @@ class RunDisplay:
         if self._live is not None:
             self._live.update(self._table())
             self._live.__exit__(*exc)
-        else:
+        elif not isinstance(exc[1], QdError):  # a refused run says only its one line
             self._print_line(force=True)
 
     def __call__(self, p: Progress) -> None:
