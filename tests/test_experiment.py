@@ -247,6 +247,7 @@ def _status(path: Path, results: Path) -> dict[str, tuple[str, dict[int, str]]]:
     return {st.run.name: (st.state, st.seeds) for st in grid_status(grid)}
 
 
+@pytest.mark.engine
 def test_a_tiny_grid_runs_end_to_end_skips_and_resumes(tmp_path):
     path = tmp_path / "tiny.toml"
     path.write_text(TINY)

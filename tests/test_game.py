@@ -17,6 +17,8 @@ from qdcli.world.build import build_source
 from qdcli.world.mapsource import load_source
 from qdcli.world.session import GameSession, RaySpec, episode_seed
 
+pytestmark = pytest.mark.engine
+
 CFG = load_config("experiments/thesis.toml")
 FORWARD = CFG.game.actions.index("MOVE_FORWARD")
 ATTACK = CFG.game.actions.index("ATTACK")

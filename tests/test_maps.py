@@ -221,6 +221,7 @@ def _broken_wad(tmp_path, extra: str):
     return path
 
 
+@pytest.mark.engine
 def test_check_map_reports_the_engines_reason_for_a_bad_parent(tmp_path):
     path = _broken_wad(tmp_path, "\nactor Broken : NoSuchParent\n{\n}\n")
     with pytest.raises(QdError) as err:
@@ -230,6 +231,7 @@ def test_check_map_reports_the_engines_reason_for_a_bad_parent(tmp_path):
     assert "Parent type 'NoSuchParent' not found" in text and "\n" not in text
 
 
+@pytest.mark.engine
 def test_check_map_survives_a_segfaulting_decorate(tmp_path):
     # An unknown action function segfaults init() before the engine logs a reason.
     bad = "\nactor Broken\n{\n  States\n  {\n  Spawn:\n    TNT1 A 1 A_NoSuch\n    Loop\n  }\n}\n"
@@ -237,6 +239,7 @@ def test_check_map_survives_a_segfaulting_decorate(tmp_path):
         check_map(_broken_wad(tmp_path, bad))
 
 
+@pytest.mark.engine
 def test_check_map_accepts_a_good_map_and_missing_file_is_an_error(tmp_path):
     check_map(MAP_SOURCES_DIR / "health_gathering.wad")
     with pytest.raises(QdError, match="not found"):
@@ -272,12 +275,14 @@ def test_cli_unknown_map_is_one_error_line_listing_names():
     assert "navigation_practice" in lines[0]
 
 
+@pytest.mark.engine
 def test_cli_check_broken_wad_exits_2(tmp_path):
     path = _broken_wad(tmp_path, "\nactor Broken : NoSuchParent\n{\n}\n")
     result = runner.invoke(app, ["maps", "check", str(path)])
     assert result.exit_code == 2 and "Parent type 'NoSuchParent'" in result.output
 
 
+@pytest.mark.engine
 def test_cli_build_into_a_folder_matches_committed(tmp_path):
     result = runner.invoke(app, ["maps", "build", "--out", str(tmp_path)])
     assert result.exit_code == 0, result.output

@@ -84,6 +84,7 @@ def reference(tiny, tmp_path_factory) -> Path:
     return train(tiny, tmp_path_factory.mktemp("ref"), "ref", "--workers", "2")
 
 
+@pytest.mark.engine
 def test_the_reference_run_is_a_real_run(reference):
     eps, evs = frames(reference)
     assert set(eps.seed) == {0, 1}
@@ -93,6 +94,7 @@ def test_the_reference_run_is_a_real_run(reference):
     assert len(evs) == 2 * 3
 
 
+@pytest.mark.engine
 def test_ray_gives_the_same_logs_and_weights_as_local(
     ray_instance, worker_root, reference, tiny, tmp_path
 ):
@@ -142,6 +144,7 @@ def _kill_worker_after_first_checkpoint(run: Path, seed: int, killed: dict) -> N
         time.sleep(0.01)
 
 
+@pytest.mark.engine
 @pytest.mark.parametrize("backend", ["local", "ray"])
 def test_a_killed_worker_resumes_from_its_checkpoint(backend, request, reference, tiny, tmp_path):
     if backend == "ray":
@@ -209,6 +212,7 @@ def test_parse_workers():
             parse_workers(bad)
 
 
+@pytest.mark.engine
 def test_scaling_reports_aggregate_and_efficiency():
     cfg = load_config(REPO / "experiments" / "quick.toml")
     rows = run_scaling(cfg, "deathmatch_practice", 300, [1, 2])

@@ -52,6 +52,7 @@ TINY = (
 SMALL = ("--seeds", "2", "--steps", "1200", "--eval-every", "600", "--eval-episodes", "1")
 
 
+@pytest.mark.engine
 def test_train_logs_have_the_schema_and_sane_numbers(tmp_path):
     run = train(tmp_path, "t", *SMALL, "--workers", "1")
     eps, evs = frames(run)
@@ -79,12 +80,14 @@ def test_train_logs_have_the_schema_and_sane_numbers(tmp_path):
     assert 'method = "train"' in run_toml and "git_commit" in run_toml and "vizdoom" in run_toml
 
 
+@pytest.mark.engine
 def test_same_seed_same_results_whatever_the_worker_count(tmp_path):
     one = train(tmp_path, "one", *SMALL, "--workers", "1")
     two = train(tmp_path, "two", *SMALL, "--workers", "2")
     assert_same_run(one, two)
 
 
+@pytest.mark.engine
 def test_rotation_cycles_maps_and_scores_each_by_its_rule(tmp_path):
     run = train(
         tmp_path,
@@ -119,6 +122,7 @@ def test_rotation_cycles_maps_and_scores_each_by_its_rule(tmp_path):
     assert (shoot.score == 100 * shoot.kills - 10 * shoot.shots).all()
 
 
+@pytest.mark.engine
 def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
     args = [
         "rotate",
@@ -170,6 +174,7 @@ def _checkpoint_step(path: Path) -> int:
         return -1
 
 
+@pytest.mark.engine
 def test_an_existing_run_is_refused_and_left_alone(tmp_path):
     run = train(
         tmp_path,
@@ -226,6 +231,7 @@ def test_corrupt_weights_file_is_refused(tmp_path):
     assert not (tmp_path / "res").exists()
 
 
+@pytest.mark.engine
 def test_finetune_starts_from_the_pretrained_weights(tmp_path):
     pre = train(
         tmp_path,
@@ -317,6 +323,7 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+@pytest.mark.engine
 def test_an_engine_crash_restarts_the_game_from_the_last_checkpoint(tmp_path):
     args = [
         "train",
@@ -373,6 +380,7 @@ def pretrain_shooting(tmp_path: Path) -> Path:
     )
 
 
+@pytest.mark.engine
 def test_evaluate_plays_any_wad_and_refuses_weights_of_another_grid(tmp_path):
     pre = pretrain_shooting(tmp_path)
     weights = pre / "seed=0" / "weights.npz"
@@ -450,6 +458,7 @@ def test_evaluate_plays_any_wad_and_refuses_weights_of_another_grid(tmp_path):
     assert not (tmp_path / "bad").exists()
 
 
+@pytest.mark.engine
 def test_evaluate_record_saves_demo_trace_and_video_that_agree_with_the_log(tmp_path):
     import imageio.v2 as iio
 
