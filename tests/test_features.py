@@ -14,16 +14,26 @@ import pytest
 from qdcli.agent.features import (
     DistanceGridBinner,
     ObjectGridBinner,
-    dense,
-    distance_grid,
     feature_layout,
-    object_grid,
-    with_bias,
 )
 from qdcli.config import DistanceGrid, ObjectGrid
 from qdcli.errors import QdError
 
 GRID = dict(max_r=1000.0, n_dist=4, n_angle=3, fov=90.0)
+
+
+def object_grid(distance, bearing, *, max_r, n_dist, n_angle, fov):
+    """Active cells of a one-off ObjectGridBinner (a module keeps its binner)."""
+    binner = ObjectGridBinner(max_r=max_r, n_dist=n_dist, n_angle=n_angle, fov=fov)
+    return binner.active(np.asarray(distance), np.asarray(bearing))
+
+
+def distance_grid(rays, *, bins, max_dist):
+    """Active cells of a one-off DistanceGridBinner, one per ray."""
+    rays = np.asarray(rays)
+    if rays.shape[0] == 0:
+        return np.zeros(0, np.int64)
+    return DistanceGridBinner(rays=rays.shape[0], bins=bins, max_dist=max_dist).active(rays)
 
 
 def cells(distances, bearings, **grid):
@@ -142,14 +152,11 @@ def test_feature_layouts():
     assert rays.axes == ("ray", "distance")
 
 
-def test_with_bias_and_dense():
-    layout = feature_layout(ObjectGrid(("medikit",), 1000.0, 4, 3), bias=True)
-    idx = with_bias(np.array([1, 7], np.int64), layout)
-    assert idx.tolist() == [1, 7, 12]
+def test_bias_is_the_last_index_and_counted_in_the_size():
+    with_bias = feature_layout(ObjectGrid(("medikit",), 1000.0, 4, 3), bias=True)
+    assert (with_bias.n_cells, with_bias.bias_index, with_bias.size) == (12, 12, 13)
     no_bias = feature_layout(ObjectGrid(("medikit",), 1000.0, 4, 3), bias=False)
-    assert with_bias(np.array([1], np.int64), no_bias).tolist() == [1]
-    x = dense(idx, layout.size)
-    assert x.shape == (13,) and x.sum() == 3.0 and x[[1, 7, 12]].tolist() == [1.0, 1.0, 1.0]
+    assert (no_bias.n_cells, no_bias.bias_index, no_bias.size) == (12, None, 12)
 
 
 @pytest.mark.parametrize("bias_index", [None, 35])

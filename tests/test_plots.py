@@ -88,18 +88,6 @@ def test_max_lines_one_per_method_plus_reference():
     assert ax.get_ylabel() == "max score" and ax.get_title()
 
 
-def test_interval_bars():
-    ax = plots.interval_bars(
-        None, ["a", "b"], np.array([1.0, 3.0]), np.array([0.5, 2.0]), np.array([2.0, 3.5])
-    )
-    bars = [p for p in ax.patches if isinstance(p, Rectangle)]
-    assert [b.get_height() for b in bars] == [1.0, 3.0]
-    assert [t.get_text() for t in ax.get_xticklabels()] == ["a", "b"]
-    assert ax.get_ylabel() == plots.SCORE_LABEL
-    with pytest.raises(QdError, match="values"):
-        plots.interval_bars(None, ["a"], np.array([1.0, 2.0]))
-
-
 def test_rotation_panels_one_titled_panel_per_map():
     per_map = {m: (X, MEAN, LO, HI) for m in ["health", "ammo", "armor", "shooting"]}
     fig = plots.rotation_panels(per_map, ncols=3, suptitle="Task rotation")

@@ -168,40 +168,6 @@ def max_lines(
     return ax
 
 
-def interval_bars(
-    ax: Axes | None,
-    names: Sequence[str],
-    values: np.ndarray,
-    lo: np.ndarray | None = None,
-    hi: np.ndarray | None = None,
-    *,
-    ylabel: str = SCORE_LABEL,
-    title: str | None = None,
-) -> Axes:
-    """One bar per method with an interval whisker: final IQM, max or P(improvement).
-
-    names: (methods,); values, lo, hi: (methods,) e.g. from `stats.iqm_ci` per method.
-    Draws len(names) bar patches (+ error bars when lo/hi are given). Returns ax.
-    """
-    ax = new_axes() if ax is None else ax
-    values = _vector("values", values, len(names))
-    pos = np.arange(len(names))
-    err = None
-    if lo is not None and hi is not None:
-        lo, hi = _vector("lo", lo, len(names)), _vector("hi", hi, len(names))
-        err = np.vstack([values - lo, hi - values])
-    palette = [f"C{i % 10}" for i in range(len(names))]
-    ax.bar(pos, values, yerr=err, capsize=4, color=palette, alpha=0.85)
-    ax.set_xticks(pos, list(names), rotation=20, ha="right")
-    if title is not None:
-        ax.set_title(title, fontsize=TITLE_SIZE)
-    ax.set_ylabel(ylabel, fontsize=LABEL_SIZE)
-    ax.set_xlabel("method", fontsize=LABEL_SIZE)
-    ax.tick_params(labelsize=TICK_SIZE)
-    ax.grid(True, axis="y", alpha=0.3)
-    return ax
-
-
 def rotation_panels(
     per_map: Mapping[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
     *,
