@@ -6,31 +6,20 @@ from __future__ import annotations
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
-from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from qdcli.cli.train import (
-    DEFAULT_CONFIG,
-    ConfigOpt,
-    EvalEpisodesOpt,
-    EvalEveryOpt,
-    NameOpt,
-    ResultsOpt,
-    ResumeOpt,
-    SeedListOpt,
-    SeedsOpt,
-    StepsOpt,
-    WorkersOpt,
-    _workers,
-)
-from qdcli.config import load_config, override
+from qdcli.cli.options import Options, shared_options
 from qdcli.errors import QdError
-from qdcli.run.plan import budget_overrides, default_run_name, seeds_from
+from qdcli.run.plan import default_run_name, seeds_from
 from qdcli.run.run_toml import prepare_run_dir
 
 
+@shared_options(
+    "config", "seeds", "seed_list", "steps", "eval_every", "eval_episodes", "workers",
+    "name", "results", "resume", "sets",
+)  # fmt: skip
 def baseline(
     algo: Annotated[str, typer.Option("--algo", help="ppo or dqn (stable-baselines3).")] = "ppo",
     obs: Annotated[
@@ -39,35 +28,23 @@ def baseline(
     map_name: Annotated[
         str | None, typer.Option("--map", help="Training map (default: methods.train's).")
     ] = None,
-    config: ConfigOpt = DEFAULT_CONFIG,
-    seeds: SeedsOpt = None,
-    seed_list: SeedListOpt = None,
-    steps: StepsOpt = None,
-    eval_every: EvalEveryOpt = None,
-    eval_episodes: EvalEpisodesOpt = None,
-    workers: WorkersOpt = None,
-    name: NameOpt = None,
-    results: ResultsOpt = Path("results"),
-    resume: ResumeOpt = False,
+    *,
+    opts: Options,
 ) -> None:
     """Train a PPO or DQN baseline with qd's budget (methods.train.steps) and evaluation."""
     from qdcli.baselines import sb3  # gymnasium and, inside, torch: only for this command
 
     sb3.check_available()
-    cfg = load_config(config)
-    changes = budget_overrides(
-        "train", steps=steps, eval_every=eval_every, eval_episodes=eval_episodes
-    )
-    cfg = override(cfg, changes) if changes else cfg
-    if resume and not name:
+    cfg = opts.config_for("train")
+    if opts.resume and not opts.name:
         raise QdError("--resume needs --name of the run to continue")
-    n_workers = _workers(workers)
-    run_dir = results / (name or default_run_name(sb3.METHOD, sb3.agent_name(algo, obs)))
+    n_workers = opts.worker_count() or 1
+    run_dir = opts.results / (opts.name or default_run_name(sb3.METHOD, sb3.agent_name(algo, obs)))
     plan = sb3.plan_baseline(
         cfg, algo, obs, map_name or cfg.methods["train"].maps[0], run_dir,
-        seeds_from(seeds, seed_list, cfg.seeds),
+        seeds_from(opts.seeds, opts.seed_list, cfg.seeds),
     )  # fmt: skip
-    prepare_run_dir(plan, resume=resume, argv=["qd", *sys.argv[1:]])
+    prepare_run_dir(plan, resume=opts.resume, argv=["qd", *sys.argv[1:]])
     todo = [t for t in plan.tasks if not sb3.seed_done(t)]
     if n_workers == 1 or len(todo) <= 1:
         for task in todo:

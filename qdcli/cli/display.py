@@ -1,4 +1,9 @@
-"""Progress of a run: a live rich table on a terminal, plain lines otherwise."""
+"""Progress of a run: a live rich table on a terminal, plain lines otherwise.
+
+Counts learning steps for a training run and episodes for an evaluate run (`unit`).
+A row shows its seed's first report at once (the evaluation before training too);
+while a seed's rate is unknown its ETA is blank, never 0:00:00.
+"""
 
 from __future__ import annotations
 
@@ -15,11 +20,11 @@ from qdcli.run.progress import Progress
 
 class _Row:
     def __init__(self, p: Progress) -> None:
-        self.p = p
         self.t0 = time.monotonic()
         self.step0 = p.step
         self.last_score: float | None = None
         self.last_eval: float | None = None
+        self.update(p)
 
     def update(self, p: Progress) -> None:
         self.p = p
@@ -29,8 +34,15 @@ class _Row:
             self.last_eval = p.last_eval
 
     def rate(self) -> float:
+        """Steps (episodes) per second since this seed's first report; 0.0: not known yet."""
         dt = time.monotonic() - self.t0
         return (self.p.step - self.step0) / dt if dt > 0 else 0.0
+
+    def phase(self) -> str:
+        """What the seed does now: its phase, or the evaluation in progress."""
+        if self.p.done:
+            return "done"
+        return f"{self.p.phase}: {self.p.note}" if self.p.note else self.p.phase
 
 
 class RunDisplay:
@@ -44,8 +56,10 @@ class RunDisplay:
         *,
         plain: bool | None = None,
         interval_s: float = 10.0,
+        unit: str = "steps",
     ) -> None:
         self.title = title
+        self.unit = unit  # what Progress.step counts: "steps", or "episodes" (evaluate)
         self.rows: dict[int, _Row] = {}
         self.seeds = seeds
         self.totals = totals
@@ -85,8 +99,8 @@ class RunDisplay:
         for col in (
             "seed",
             "phase",
-            "steps",
-            "steps/s",
+            self.unit,
+            f"{self.unit}/s",
             "ETA",
             "episodes",
             "last score",
@@ -101,13 +115,14 @@ class RunDisplay:
                 continue
             p = r.p
             done += p.step - r.step0
-            eta = (p.total - p.step) / r.rate() if r.rate() > 0 and not p.done else 0
+            rate = r.rate()
+            eta = _fmt_eta((p.total - p.step) / rate) if rate > 0 and not p.done else ""
             t.add_row(
                 str(seed),
-                "done" if p.done else p.phase,
+                r.phase(),
                 f"{p.step:,}/{p.total:,}",
-                f"{r.rate():,.0f}",
-                _fmt_eta(eta) if not p.done else "",
+                f"{rate:,.0f}" if rate > 0 else "",
+                eta,
                 str(p.episodes),
                 _fmt(r.last_score),
                 _fmt(r.last_eval),
@@ -118,7 +133,8 @@ class RunDisplay:
         finished = sum(r.p.step for r in self.rows.values())
         left = self.totals - finished
         eta = _fmt_eta(left / rate) if rate > 0 and left > 0 else ""
-        t.add_row("all", "", f"{finished:,}/{self.totals:,}", f"{rate:,.0f}", eta, "", "", "")
+        shown = f"{rate:,.0f}" if rate > 0 else ""
+        t.add_row("all", "", f"{finished:,}/{self.totals:,}", shown, eta, "", "", "")
         return t
 
     def _print_line(self, force: bool = False) -> None:
@@ -130,9 +146,11 @@ class RunDisplay:
         finished = sum(r.p.done for r in self.rows.values())
         evals = [r.last_eval for r in self.rows.values() if r.last_eval is not None]
         mean_eval = f" mean last eval {sum(evals) / len(evals):.1f}" if evals else ""
+        busy = sorted({r.p.note for r in self.rows.values() if r.p.note and not r.p.done})
+        now = f" ({', '.join(busy)})" if busy else ""
         print(
-            f"[{self.title}] {done:,}/{self.totals:,} steps, {finished}/{len(self.seeds)} "
-            f"seeds done{mean_eval}",
+            f"[{self.title}] {done:,}/{self.totals:,} {self.unit}, {finished}/{len(self.seeds)} "
+            f"seeds done{mean_eval}{now}",
             file=sys.stdout,
             flush=True,
         )

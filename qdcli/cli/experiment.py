@@ -1,12 +1,13 @@
 """`qd experiment run | status FILE.toml` (a whole grid) and `qd bench [--workers 1,2]`.
 
-Only parsing and printing: grids are planned in qdcli.run.grid and each run executed
-as every command's (cli.train._execute), figures and tables come from qdcli.analysis.
+Only parsing and printing: the grid logic is in qdcli.run.grid, its runs go through
+cli/plan.py like a single command's, figures and tables come from qdcli.analysis.
 """
 
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -14,151 +15,110 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from qdcli.cli.train import AddressOpt, BackendOpt, ResultsOpt, ResumeOpt, WorkersOpt, _execute
-from qdcli.config import DEFAULT_CONFIG, Config
+from qdcli.cli.options import Options, resume_command, shared_options
+from qdcli.cli.plan import PlanRow, console, print_plan, run_with_display
+from qdcli.config import DEFAULT_CONFIG
 from qdcli.errors import QdError
-from qdcli.run.backends import available_cores, check_backend
-from qdcli.run.grid import (
-    Grid,
-    Overrides,
-    estimate_s,
-    grid_run_dirs,
-    grid_status,
-    plan_grid,
-    run_grid,
-)
+from qdcli.run.backends import check_backend
+from qdcli.run.grid import Grid, Overrides, grid_run_dirs, grid_status, plan_grid, run_grid
 from qdcli.run.plan import RunPlan
+from qdcli.run.speed import training_speed
 
 experiment_app = typer.Typer(
     no_args_is_help=True, help="Run a whole experiment grid (the experiment section of a config)."
 )
 
-FileArg = Annotated[Path, typer.Argument(help="Experiment config with an experiment grid section.")]
-GridSeedsOpt = Annotated[int | None, typer.Option("--seeds", help="Seeds per run (all runs).")]
-GridStepsOpt = Annotated[
-    int | None,
-    typer.Option("--steps", help="Learning steps of every training run (per module: pretrain)."),
-]
-GridEvalEveryOpt = Annotated[
-    int | None, typer.Option("--eval-every", help="Steps between evaluations.")
-]
-GridEvalEpisodesOpt = Annotated[
-    int | None, typer.Option("--eval-episodes", help="Episodes per evaluation.")
+FileArg = Annotated[
+    str,
+    typer.Argument(
+        help="Experiment config with an [experiment] section: a .toml path or a shipped name "
+        "(thesis, quick)."
+    ),
 ]
 GridEpisodesOpt = Annotated[
     int | None, typer.Option("--episodes", help="Episodes per seed of the evaluate runs.")
 ]
-GridCkptOpt = Annotated[
-    int | None, typer.Option("--checkpoint-every", help="Steps between checkpoints.")
-]
+GRID_OPTIONS = (
+    "seeds", "steps", "eval_every", "eval_episodes", "checkpoint_every", "results", "sets",
+)  # fmt: skip
+"""The shared options that change a grid's runs (status takes them too, to find them)."""
 
 
-def _grid(file, results, seeds, steps, eval_every, eval_episodes, episodes, ckpt) -> Grid:
+def _grid(file: str, opts: Options, episodes: int | None) -> Grid:
+    opts.check()
+    if episodes is not None and episodes < 1:
+        raise QdError(f"--episodes: must be >= 1, got {episodes}")
     return plan_grid(
-        file,
-        results,
-        Overrides(seeds, steps, eval_every, eval_episodes, episodes, ckpt),
+        Path(file),
+        opts.results,
+        Overrides(
+            opts.seeds,
+            opts.steps,
+            opts.eval_every,
+            opts.eval_episodes,
+            episodes,
+            opts.checkpoint_every,
+            opts.set_changes(),
+        ),
     )
 
 
-def _fmt_s(s: float) -> str:
-    s = int(round(s))
-    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
-
-
-def _print_plan(grid: Grid, workers: int, steps_per_s: float, backend: str, measured: bool):
-    exp = grid.experiment
-    statuses = grid_status(grid)
-    cores = len(available_cores())
-    t = Table(title=f"experiment {exp.name}: {grid.source} -> {grid.root}")
-    for col in ("run", "method", "after", "seeds", "steps/seed", "eval eps", "state", "est."):
-        t.add_column(col, justify="left" if col in ("run", "method", "after", "state") else "right")
-    total = 0.0
-    for st in statuses:
-        r = st.run
-        est = estimate_s(r, workers, steps_per_s, exp.eval_episode_steps)
-        if st.state == "done":
-            est = 0.0
-        total += est
+def _plan_rows(grid: Grid) -> list[PlanRow]:
+    rows = []
+    for st in grid_status(grid):
         state = st.state
         if state == "partial":
             state = f"partial {st.count('done')}/{len(st.seeds)}"
-        t.add_row(
-            r.name,
-            r.method,
-            r.depends_on or "",
-            str(len(r.seeds)),
-            f"{r.steps_per_seed:,}",
-            f"{r.eval_episodes_per_seed:,}",
-            state,
-            _fmt_s(est) if est else "",
+        rows.append(
+            PlanRow(st.run.name, st.run.method, st.run.cost, st.run.depends_on or "", state)
         )
-    _console().print(t)
-    source = "measured now" if measured else "[experiment] steps_per_s"
-    typer.echo(
-        f"backend {backend}, {workers} parallel seeds, {cores} cores available here; "
-        f"{steps_per_s:,.0f} steps/s per worker ({source}), "
-        f"{exp.eval_episode_steps} steps per evaluation episode assumed: "
-        f"estimated {_fmt_s(total)}"
-    )
-
-
-def _console() -> Console:
-    """Wide enough for a grid's table when printing to a file or pipe (rich: 80)."""
-    console = Console()
-    return console if console.is_terminal else Console(width=120)
-
-
-def _measure(cfg: Config) -> float:
-    from qdcli.run.bench import bench_training
-
-    return bench_training(cfg, "deathmatch_practice", 1000, available_cores()[0])
+    return rows
 
 
 @experiment_app.command("run")
+@shared_options(*GRID_OPTIONS, "workers", "resume", "backend", "address", "dry_run", "measure")
 def run(
     file: FileArg,
-    backend: BackendOpt = "local",
-    address: AddressOpt = None,
-    resume: ResumeOpt = False,
-    workers: WorkersOpt = None,
-    results: ResultsOpt = Path("results"),
-    seeds: GridSeedsOpt = None,
-    steps: GridStepsOpt = None,
-    eval_every: GridEvalEveryOpt = None,
-    eval_episodes: GridEvalEpisodesOpt = None,
     episodes: GridEpisodesOpt = None,
-    checkpoint_every: GridCkptOpt = None,
-    measure: Annotated[
-        bool,
-        typer.Option("--measure", help="Measure steps/s now (1000 steps) for the estimate."),
-    ] = False,
     plot: Annotated[
         bool, typer.Option("--plot/--no-plot", help="qd plot and qd summary at the end.")
     ] = True,
-    dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the plan and stop.")] = False,
+    *,
+    opts: Options,
 ) -> None:
     """Run a whole grid: the plan, every incomplete run in order, figures, summary.
 
     Pretrain runs come before the finetune and evaluate runs that start from them;
     complete runs are skipped.
     """
-    check_backend(backend, address)
-    if workers is not None and workers < 1:
-        raise QdError(f"--workers: must be >= 1, got {workers}")
-    grid = _grid(file, results, seeds, steps, eval_every, eval_episodes, episodes, checkpoint_every)
-    cores = len(available_cores())
-    n_workers = workers or cores
-    steps_per_s = _measure(grid.runs[0].config) if measure else grid.experiment.steps_per_s
-    _print_plan(grid, n_workers, steps_per_s, backend, measure)
-    if dry_run:
+    check_backend(opts.backend, opts.address)
+    grid = _grid(file, opts, episodes)
+    workers = opts.worker_count()
+    print_plan(
+        f"experiment {grid.experiment.name}: {grid.source} -> {grid.root}",
+        _plan_rows(grid),
+        workers=workers,
+        speed=training_speed(grid.runs[0].config, remeasure=opts.measure),
+        eval_episode_steps=grid.experiment.eval_episode_steps,
+        backend=opts.backend,
+    )
+    if opts.dry_run:
+        typer.echo("dry run: nothing written")
         return
+    hint = resume_command(["qd", *sys.argv[1:]], name=None, results=opts.results)
 
-    def execute(plan: RunPlan, resume_run: bool) -> None:
-        title = f"{grid.experiment.name}/{plan.run_dir.name}"
-        _execute(plan, workers, resume_run, backend, address, title=title)
+    def run_one(plan: RunPlan, resume_run: bool) -> None:
+        run_with_display(
+            plan,
+            resume=resume_run,
+            workers=workers,
+            backend=opts.backend,
+            address=opts.address,
+            resume_hint=hint,
+            title=f"{grid.experiment.name}/{plan.run_dir.name}",
+        )
 
-    run_grid(grid, execute, resume=resume, echo=typer.echo)
+    run_grid(grid, run_one, resume=opts.resume, echo=typer.echo)
     typer.echo(f"experiment {grid.experiment.name}: every run complete in {grid.root}")
     if plot:
         try:
@@ -192,19 +152,11 @@ def _plot_and_summarize(grid: Grid) -> None:
 
 
 @experiment_app.command("status")
-def status(
-    file: FileArg,
-    results: ResultsOpt = Path("results"),
-    seeds: GridSeedsOpt = None,
-    steps: GridStepsOpt = None,
-    eval_every: GridEvalEveryOpt = None,
-    eval_episodes: GridEvalEpisodesOpt = None,
-    episodes: GridEpisodesOpt = None,
-    checkpoint_every: GridCkptOpt = None,
-) -> None:
+@shared_options(*GRID_OPTIONS)
+def status(file: FileArg, episodes: GridEpisodesOpt = None, *, opts: Options) -> None:
     """Per run of the grid: seeds done, running (a checkpoint, not finished), missing.
     Give the same overrides as to `qd experiment run`."""
-    grid = _grid(file, results, seeds, steps, eval_every, eval_episodes, episodes, checkpoint_every)
+    grid = _grid(file, opts, episodes)
     t = Table(title=f"experiment {grid.experiment.name} in {grid.root}")
     for col in ("run", "method", "state", "done", "running", "missing", "steps"):
         t.add_column(col, justify="left" if col in ("run", "method", "state") else "right")
@@ -224,7 +176,7 @@ def status(
             str(st.count("missing")),
             steps_txt,
         )
-    _console().print(t)
+    console().print(t)
 
 
 def bench(

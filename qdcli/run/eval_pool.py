@@ -47,8 +47,10 @@ def evaluate_point(
     modules: list[Module],
     agent: QDecompositionAgent,
     session_for: SessionFor,
+    on_episode: Callable[[int, dict], None] | None = None,
 ) -> list[dict]:
-    """The evals rows of one evaluation point of a seed task (`evaluate_agent`)."""
+    """The evals rows of one evaluation point of a seed task (`evaluate_agent`).
+    on_episode: called after each episode (the live display's "evaluating i/n")."""
     return evaluate_agent(
         lambda: session_for(phase.eval_map),
         modules,
@@ -58,6 +60,7 @@ def evaluate_point(
         episodes=task.eval_episodes,
         epsilon=task.eval_epsilon,
         rng=eval_rng(task.seed, phase_index, eval_index),
+        on_episode=on_episode,
     )
 
 

@@ -138,6 +138,7 @@ def run_evaluation(
         )
 
     with session_factory(cfg, task.map, core=task.core) as session:
+        progress(Progress(task.seed, "evaluate", 0, task.episodes, 0))
         rows = evaluate_agent(
             lambda: session,
             modules,

@@ -4,7 +4,7 @@ evaluate, experiment run) turns a `RunPlan` into results on disk."""
 from __future__ import annotations
 
 from qdcli.run.backends import check_backend, run_tasks
-from qdcli.run.plan import RunPlan
+from qdcli.run.plan import RunPlan, check_plan
 from qdcli.run.progress import ProgressFn
 from qdcli.run.run_toml import prepare_run_dir
 
@@ -21,7 +21,9 @@ def execute(
 ) -> None:
     """Create the run directory and its run.toml (or check them on resume), then run
     every task to completion through the backend. The backend is checked before
-    anything is written; a failed seed raises one QdError line naming it."""
+    anything is written, and so is the plan (WADs, --from weights): a refused plan
+    leaves no run folder. A failed seed raises one QdError line naming it."""
     check_backend(backend, address)
+    check_plan(plan)
     prepare_run_dir(plan, resume=resume, argv=argv)
     run_tasks(plan.tasks, workers, on_progress, backend=backend, address=address)

@@ -12,9 +12,8 @@ single-run commands execute theirs (same run directories, run.toml and checks).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from qdcli.config import Config, ExperimentConfig, ExperimentRun, load_config, override
@@ -22,6 +21,7 @@ from qdcli.errors import QdError
 from qdcli.run.checkpoint import checkpoint_path, load_checkpoint
 from qdcli.run.logs import EVALS, log_path, seed_dir
 from qdcli.run.plan import (
+    PlanCost,
     RunPlan,
     budget_overrides,
     episodes_per_seed,
@@ -45,6 +45,7 @@ class Overrides:
     eval_episodes: int | None = None
     episodes: int | None = None  # evaluate runs
     checkpoint_every: int | None = None
+    config: dict[str, object] = field(default_factory=dict)  # --set: changes to the file's
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,10 @@ class GridRun:
     @property
     def name(self) -> str:
         return self.spec.name
+
+    @property
+    def cost(self) -> PlanCost:
+        return PlanCost(len(self.seeds), self.steps_per_seed, self.eval_episodes_per_seed)
 
     @property
     def method(self) -> str:
@@ -132,10 +137,12 @@ def _with_settings(cfg: Config, spec: ExperimentRun) -> Config:
 
 def plan_grid(path: Path, results: Path, overrides: Overrides = Overrides()) -> Grid:
     """The grid of `path` (a config with an [experiment] section) as runs to do."""
+    o = overrides
     cfg = load_grid_config(path)
+    if o.config:
+        cfg = override(cfg, o.config, origin="--set")
     exp = cfg.experiment
     assert exp is not None
-    o = overrides
     for flag, value, lo in (
         ("--seeds", o.seeds, 1),
         ("--steps", o.steps, 0),
@@ -201,14 +208,6 @@ def plan_grid(path: Path, results: Path, overrides: Overrides = Overrides()) -> 
                 f"which has {len(dep.seeds)}"
             )
     return Grid(Path(path), exp, root, tuple(runs))
-
-
-def estimate_s(run: GridRun, workers: int, steps_per_s: float, eval_episode_steps: int) -> float:
-    """Seconds for the whole run: waves of `workers` seeds, each seed's learning steps
-    plus its evaluation episodes at `eval_episode_steps` steps each, at `steps_per_s`."""
-    per_seed = run.steps_per_seed + run.eval_episodes_per_seed * eval_episode_steps
-    waves = math.ceil(len(run.seeds) / max(1, workers))
-    return waves * per_seed / steps_per_s
 
 
 # ---------------------------------------------------------------------------- status

@@ -4,6 +4,9 @@ A plan (`RunPlan`) is one run directory, its method and config, and its tasks: s
 tasks (training: `plan_training`) or evaluation tasks (`plan_evaluation`). The `plan_*`
 functions are pure apart from checking the files they start from; `execute.execute`
 creates the run directory (run.toml) and runs the tasks, for every command.
+`check_plan` refuses, before anything is written, a plan that would fail in its first
+seconds (a missing WAD, a `--from` run without the modules it needs). `plan_cost` is
+what the printed plan and its time estimate count.
 """
 
 from __future__ import annotations
@@ -13,11 +16,14 @@ import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+from qdcli.agent.weights import check_compatible, load_weights
 from qdcli.config import MODULE_NAMES, Config, MapConfig, ScoreRule
 from qdcli.errors import QdError
 from qdcli.run.evaluation import check_eval_task
 from qdcli.run.logs import seed_dir
-from qdcli.run.tasks import EvalTask, Phase, SeedTask, Task, task_work
+from qdcli.run.run_toml import read_run_toml
+from qdcli.run.tasks import EvalTask, Phase, SeedTask, Task, evals_due, task_work
+from qdcli.world.session import resolve_wad
 from qdcli.world.wad import check_map_lump
 
 
@@ -39,6 +45,35 @@ class RunPlan:
     def work(self) -> int:
         """What progress counts to, all seeds: learning steps, or evaluation episodes."""
         return sum(task_work(t) for t in self.tasks)
+
+
+@dataclass(frozen=True)
+class PlanCost:
+    """What one run plays per seed: the printed plan's numbers and its time estimate."""
+
+    seeds: int
+    steps_per_seed: int  # learning steps, all phases (0: an evaluate run)
+    eval_episodes_per_seed: int  # evaluation episodes, every evaluation together
+
+    def seconds(self, workers: int | None, steps_per_s: float, eval_episode_steps: int) -> float:
+        """Waves of `workers` seeds (None: one wave), each seed's learning steps plus its
+        evaluation episodes at `eval_episode_steps` steps each, at `steps_per_s`."""
+        per_seed = self.steps_per_seed + self.eval_episodes_per_seed * eval_episode_steps
+        waves = 1 if workers is None else math.ceil(self.seeds / max(1, workers))
+        return waves * per_seed / steps_per_s
+
+
+def plan_cost(plan: RunPlan) -> PlanCost:
+    seeds = len(plan.tasks)
+    if plan.method == "evaluate":
+        episodes = plan.tasks[0].episodes if plan.tasks else 0  # type: ignore[union-attr]
+        return PlanCost(seeds, 0, episodes)
+    task = plan.tasks[0] if plan.tasks else None
+    if task is None:
+        return PlanCost(0, 0, 0)
+    steps = sum(p.steps for p in task.phases)  # type: ignore[union-attr]
+    evals = sum(evals_due(p.steps, p.steps, task.eval_every) for p in task.phases)  # type: ignore[union-attr]
+    return PlanCost(seeds, steps, evals * task.eval_episodes)  # type: ignore[union-attr]
 
 
 def seeds_from(n: int | None, seed_list: str | None, default: int) -> tuple[int, ...]:
@@ -186,9 +221,9 @@ def plan_training(
                 eval_epsilon=cfg.evaluation.epsilon,
             )
         )
-    meta = {"modules": list(modules)}
+    meta: dict[str, object] = {"modules": list(modules)}
     if from_run is not None:
-        meta["from"] = str(from_run)
+        meta["from"] = str(Path(from_run).resolve())
     return RunPlan(run_dir, method, cfg, tuple(tasks), meta)
 
 
@@ -233,10 +268,50 @@ def plan_evaluation(
     return RunPlan(run_dir, "evaluate", cfg, tasks, meta)
 
 
+def check_plan(plan: RunPlan) -> None:
+    """Refuse, before anything is written, what would stop a seed at its start: a map
+    whose WAD is missing, or starting weights without a module the run trains (or
+    trained with another feature grid)."""
+    cfg = plan.config
+    maps: dict[str, MapConfig] = {}
+    for task in plan.tasks:
+        if isinstance(task, EvalTask):
+            maps[task.map.name] = task.map
+            continue
+        for phase in task.phases:
+            for name in (*phase.maps, phase.eval_map):
+                maps[name] = cfg.maps[name]
+            if phase.init_weights is not None:
+                file = load_weights(phase.init_weights)
+                for m in phase.modules:
+                    check_compatible(file, phase.init_weights, cfg.game.actions, cfg.modules[m])
+    for m in maps.values():
+        wad = resolve_wad(m)
+        if not wad.is_file():
+            raise QdError(f"map {m.name!r}: no such WAD {wad}")
+
+
 def finished_seeds(run_dir: Path) -> tuple[int, ...]:
     return tuple(
         sorted(int(p.parent.name.split("=")[1]) for p in Path(run_dir).glob("seed=*/weights.npz"))
     )
+
+
+def newest_pretrain_run(results: Path) -> Path | None:
+    """The most recently started pretrain run under `results` (its run folders, and those
+    of experiment grids one level down) whose every seed has finished; None if none."""
+    found = []
+    for toml in (*Path(results).glob("*/run.toml"), *Path(results).glob("*/*/run.toml")):
+        try:
+            run = read_run_toml(toml.parent).run
+        except (OSError, UnicodeDecodeError, QdError):
+            continue  # not a run someone can evaluate; other commands name the problem
+        seeds = run.get("seeds")
+        if run.get("method") != "pretrain" or not isinstance(seeds, list) or not seeds:
+            continue
+        if set(seeds) <= set(finished_seeds(toml.parent)):
+            found.append((str(run.get("started", "")), toml.stat().st_mtime, toml.parent))
+    return max(found)[2] if found else None
 
 
 def custom_map(wad: Path, lump: str, like: MapConfig) -> MapConfig:

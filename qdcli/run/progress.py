@@ -12,8 +12,8 @@ class Progress:
 
     seed: int
     phase: str
-    step: int  # learning steps done, all phases
-    total: int  # learning steps planned, all phases
+    step: int  # learning steps done, all phases (an evaluate task: episodes)
+    total: int  # learning steps planned, all phases (an evaluate task: episodes)
     episodes: int
     last_score: float | None = None
     last_eval: float | None = None

@@ -79,18 +79,59 @@ def stored_form(cfg: Config) -> dict[str, Any]:
     return tomllib.loads(tomli_w.dumps(config_to_dict(cfg)))
 
 
+def check_run_dir(plan: RunPlan, *, resume: bool) -> None:
+    """Refuse an existing run folder (unless resuming), or a run to resume that is not
+    this plan's: a different method, seeds, modules, --from run or config. Takes no
+    lock (a --dry-run calls it too); `prepare_run_dir` checks again under the lock."""
+    if plan.run_dir.exists() and not resume:
+        raise QdError(
+            f"{plan.run_dir}: run already exists (continue it with --resume, "
+            "or give the new run another name)"
+        )
+    if resume:
+        if not has_run_toml(plan.run_dir):
+            raise QdError(f"{plan.run_dir}: no run to resume (no run.toml)")
+        stored = read_run_toml(plan.run_dir)
+        difference = run_difference(stored, plan)
+        if difference:
+            started = stored.run.get("command")
+            how = f"; it was started as: {started}" if started else ""
+            raise QdError(f"{plan.run_dir}: cannot resume with other options: {difference}{how}")
+
+
+def run_difference(stored: RunToml, plan: RunPlan) -> str | None:
+    """Why `plan` is not the run `stored` describes, or None: first what defines a run
+    besides its config (the method, the seeds and the plan's facts: pretrain's modules,
+    finetune's --from run, an evaluation's weights and map), then the config."""
+    identity = {"method": plan.method, "seeds": plan.seeds, **plan.meta}
+    for key, now in identity.items():
+        was = stored.run.get(key)
+        if key in ("from", "weights") and isinstance(was, str) and isinstance(now, str):
+            was, now = str(Path(was).resolve()), str(Path(now).resolve())
+        if was != now:
+            return f"{key} (run: {was!r}, now: {now!r})"
+    found = _first_difference(stored.stored_config, stored_form(plan.config))
+    return f"config {found}" if found else None
+
+
+def _first_difference(stored: object, now: object, key: str = "") -> str | None:
+    """The first dotted key where two TOML-shaped values differ, with both values."""
+    if isinstance(stored, dict) and isinstance(now, dict):
+        for k in (*stored, *(k for k in now if k not in stored)):
+            found = _first_difference(stored.get(k), now.get(k), f"{key}.{k}" if key else k)
+            if found:
+                return found
+        return None
+    return None if stored == now else f"{key} (run: {stored!r}, now: {now!r})"
+
+
 def prepare_run_dir(plan: RunPlan, *, resume: bool, argv: list[str]) -> None:
     """Create `results/<run>/run.toml`, or check it on --resume. Never overwrites."""
     if resume:
         if not has_run_toml(plan.run_dir):
             raise QdError(f"{plan.run_dir}: no run to resume (no run.toml)")
         hold_run_lock(plan.run_dir, argv)  # one writer per run (lock.py)
-        stored = read_run_toml(plan.run_dir)
-        if stored.config_differs(plan.config) or stored.method != plan.method:
-            raise QdError(
-                f"{plan.run_dir}: was started with a different method or config; "
-                "resume it with the same options"
-            )
+        check_run_dir(plan, resume=True)
         return
     claim_new_run_dir(plan.run_dir, argv)
     run = {

@@ -330,7 +330,14 @@ class _Seed:
         if self.evals is not None:
             self.evals.submit(*point, modules, player)
             return
-        rows = evaluate_point(*point, modules, player, self.session)
+        n = self.task.eval_episodes
+        self._report(st, phase=phase, note=f"evaluating 0/{n}")  # shown while it plays
+
+        def report(i: int, result: dict) -> None:
+            if i + 1 < n:
+                self._report(st, phase=phase, note=f"evaluating {i + 1}/{n}")
+
+        rows = evaluate_point(*point, modules, player, self.session, on_episode=report)
         st.eval_rows += rows
         self._report(st, phase=phase, last_eval=_mean_score(rows))
 
@@ -406,6 +413,7 @@ class _Seed:
         done: bool = False,
         last_score: float | None = None,
         last_eval: float | None = None,
+        note: str = "",
     ) -> None:
         self.progress(
             Progress(
@@ -419,6 +427,7 @@ class _Seed:
                 last_score=last_score,
                 last_eval=last_eval,
                 done=done,
+                note=note,
             )
         )
 

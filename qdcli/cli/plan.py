@@ -1,0 +1,136 @@
+"""A plan on the command line: printed before anything starts (runs, seeds, steps,
+evaluation episodes, and the time estimate from this machine's measured speed), then
+executed with the live display; Ctrl-C says the command that resumes it."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from qdcli.cli.display import RunDisplay
+from qdcli.run.backends import available_cores
+from qdcli.run.execute import execute
+from qdcli.run.plan import PlanCost, RunPlan, check_plan
+from qdcli.run.run_toml import check_run_dir
+from qdcli.run.speed import Speed
+
+
+@dataclass(frozen=True)
+class PlanRow:
+    run: str
+    method: str
+    cost: PlanCost
+    after: str = ""  # the run it starts from or plays (experiment grids)
+    state: str = "new"  # new | resume | done | partial k/n
+
+
+def fmt_duration(s: float) -> str:
+    s = int(round(s))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+def console() -> Console:
+    """Wide enough for a plan's table when printing to a file or pipe (rich: 80)."""
+    out = Console()
+    return out if out.is_terminal else Console(width=120)
+
+
+def print_plan(
+    title: str,
+    rows: list[PlanRow],
+    *,
+    workers: int | None,
+    speed: Speed,
+    eval_episode_steps: int,
+    backend: str = "local",
+) -> float:
+    """Print the plan's table and its estimate; returns the estimated seconds. Runs
+    already done cost nothing; workers=None (ray): one wave of every seed."""
+    table = Table(title=title)
+    with_after = any(r.after for r in rows)  # only grids have runs that start from others
+    columns = ("run", "method", "after", "seeds", "steps/seed", "eval eps/seed", "state", "est.")
+    for col in columns:
+        if col != "after" or with_after:
+            left = col in ("run", "method", "after", "state")
+            table.add_column(col, justify="left" if left else "right")
+    total = train_steps = eval_steps = 0.0
+    for r in rows:
+        c = r.cost
+        est = (
+            0.0 if r.state == "done" else c.seconds(workers, speed.steps_per_s, eval_episode_steps)
+        )
+        if r.state != "done":
+            train_steps += c.seeds * c.steps_per_seed
+            eval_steps += c.seeds * c.eval_episodes_per_seed * eval_episode_steps
+        total += est
+        table.add_row(
+            r.run,
+            r.method,
+            *((r.after,) if with_after else ()),
+            str(c.seeds),
+            f"{c.steps_per_seed:,}",
+            f"{c.eval_episodes_per_seed:,}",
+            r.state,
+            fmt_duration(est) if est else "",
+        )
+    console().print(table)
+    parallel = "every seed at once" if workers is None else f"{workers} parallel seeds"
+    cores = len(available_cores())
+    typer.echo(
+        f"estimated {fmt_duration(total)}: backend {backend}, {parallel}, "
+        f"{cores} cores available here; "
+        f"{speed.steps_per_s:,.0f} steps/s per worker ({speed.basis}); "
+        f"an evaluation episode counted as {eval_episode_steps} steps"
+    )
+    if train_steps and eval_steps > train_steps:
+        typer.echo(
+            f"note: evaluation (about {eval_steps:,.0f} steps) costs more than the training "
+            f"itself ({train_steps:,.0f} steps); --eval-every and --eval-episodes set how much"
+        )
+    return total
+
+
+def check(plan: RunPlan, *, resume: bool) -> None:
+    """Everything that would stop the plan in its first seconds, before anything is
+    printed or written: missing WADs, starting weights, the run folder."""
+    check_plan(plan)
+    check_run_dir(plan, resume=resume)
+
+
+def run_with_display(
+    plan: RunPlan,
+    *,
+    resume: bool,
+    workers: int | None,
+    backend: str,
+    address: str | None,
+    resume_hint: str,
+    title: str | None = None,
+) -> None:
+    """`execute.execute` with the live display: makes (or checks, on resume) the plan's
+    run folder and runs its tasks. On Ctrl-C: one line with `resume_hint`, exit 130."""
+    check(plan, resume=resume)
+    unit = "episodes" if plan.method == "evaluate" else "steps"
+    try:
+        with RunDisplay(title or plan.run_dir.name, plan.seeds, plan.work, unit=unit) as display:
+            execute(
+                plan,
+                display,
+                resume=resume,
+                argv=["qd", *sys.argv[1:]],
+                workers=workers,
+                backend=backend,
+                address=address,
+            )
+    except KeyboardInterrupt:
+        typer.echo(
+            f"\ninterrupted: {plan.run_dir} keeps its finished seeds and checkpoints; "
+            f"continue with: {resume_hint}",
+            err=True,
+        )
+        raise typer.Exit(130) from None
+    typer.echo(f"run {plan.run_dir} complete: {len(plan.seeds)} seeds")

@@ -1,0 +1,285 @@
+"""The training commands' shared options, the plan printed before a run, --dry-run,
+--set, evaluate's default weights, resume checks and the live display."""
+
+from __future__ import annotations
+
+import io
+import re
+import time
+from pathlib import Path
+
+import pytest
+import tomli_w
+from rich.console import Console
+from typer.testing import CliRunner
+
+from qdcli.cli.app import app
+from qdcli.cli.display import RunDisplay
+from qdcli.cli.options import OPTIONS, TRAINING, Options, resume_command
+from qdcli.config import load_config, parse_set
+from qdcli.errors import QdError
+from qdcli.run import speed
+from qdcli.run.plan import newest_pretrain_run, plan_training, run_difference, stored_form
+from qdcli.run.progress import Progress
+
+runner = CliRunner()
+PLAN = ("--config", "quick", "--seeds", "4", "--steps", "1000", "--eval-every", "500")
+PLAN += ("--eval-episodes", "2", "--workers", "2", "--dry-run")
+
+
+def qd(*args) -> tuple[int, str]:
+    result = runner.invoke(app, [str(a) for a in args])
+    return result.exit_code, result.output
+
+
+@pytest.fixture
+def measured(tmp_path, monkeypatch):
+    """A speed cache in tmp_path, and a measurement of exactly 1000 steps/s (no engine)."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    calls = []
+
+    def fake(cfg):
+        calls.append(cfg.game.resolution)
+        return 1000.0
+
+    monkeypatch.setattr(speed, "measure", fake)
+    return calls
+
+
+def test_the_plan_is_printed_with_the_estimate_and_nothing_is_written(tmp_path, measured):
+    res = tmp_path / "res"
+    code, out = qd("pretrain", "--module", "shooting", *PLAN, "--results", res)
+    assert code == 0, out
+    # 1000 steps + 3 evaluations (0, 500, 1000) x 2 episodes x 500 steps = 4000 steps per
+    # seed, 4 s at 1000 steps/s; 4 seeds on 2 workers: two waves, 8 s.
+    row = re.search(
+        r"│ (pretrain-shooting-\S+) +│ pretrain │ +4 │ +1,000 │ +6 │ new +│ (\S+) │", out
+    )
+    assert row and row.group(2) == "0:00:08", out
+    cache = tmp_path / "cache" / "qd" / "speed.json"
+    assert "estimated 0:00:08: backend local, 2 parallel seeds" in out
+    assert "1,000 steps/s per worker (measured now (2000 steps on deathmatch_practice), " in out
+    assert f"cached in {cache})" in out
+    assert "note: evaluation (about 12,000 steps) costs more than the training itself " in out
+    assert out.endswith("dry run: nothing written\n")
+    assert not res.exists() and measured == ["RES_160X120"]
+
+    code, out = qd("train", *PLAN, "--results", res, "--eval-episodes", "0")
+    assert code == 0, out
+    assert measured == ["RES_160X120"]  # the cached measurement, not a new one
+    assert "(measured on this machine " in out and f"cached in {cache})" in out
+    assert re.search(r"│ train-\S+ +│ train +│ +4 │ +1,000 │ +0 │ new +│ 0:00:02 │", out), out
+    assert "note:" not in out  # no evaluation: nothing to warn about
+    assert not res.exists()
+
+
+def test_every_training_and_experiment_command_has_the_shared_options():
+    def flags(*cmd):
+        code, out = qd(*cmd, "-h")
+        assert code == 0, out
+        return set(re.findall(r"(--[a-z-]+)", out))
+
+    # typer keeps an Annotated option's first name in .default
+    names = {o: OPTIONS[o].type.__metadata__[0].default for o in TRAINING}
+    for cmd in ("pretrain", "train", "rotate", "finetune"):
+        assert set(names.values()) <= flags(cmd), cmd
+    evaluate = flags("evaluate")
+    assert {"--dry-run", "--set", "--resume", "--config", "--results"} <= evaluate
+    assert "--steps" not in evaluate and "--eval-every" not in evaluate
+    run = flags("experiment", "run")
+    assert {"--dry-run", "--set", "--steps", "--eval-episodes", "--resume", "--measure"} <= run
+    assert {"--set", "--steps", "--results"} <= flags("experiment", "status")
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (
+            ["train", "--steps", "0"],
+            "--steps: must be >= 1, got 0; 0 would train nothing; `qd evaluate` plays weights",
+        ),
+        (["train", "--eval-episodes", "-1"], "--eval-episodes: must be >= 0, got -1"),
+        (["rotate", "--set", "agent.gamma=1.5"], "--set: agent.gamma: must be <= 1, got 1.5"),
+        (["train", "--set", "agent.gama=0.5"], "--set: agent.gama: unknown key (did you mean"),
+        (["train", "--set", "gamma"], "--set 'gamma': expected KEY=VALUE"),
+        (["experiment", "run", "quick", "--steps", "0"], "--steps: must be >= 1, got 0"),
+        (["experiment", "run", "quick", "--set", "seeds=0"], "--set: seeds: must be >= 1"),
+    ],
+)
+def test_bad_budgets_and_sets_are_one_line(tmp_path, measured, args, message):
+    code, out = qd(*args, "--results", tmp_path / "res", "--dry-run")
+    assert code == 2, out
+    assert out.startswith("qd: error: ") and message in out, out
+    assert len(out.strip().splitlines()) == 1
+    assert not (tmp_path / "res").exists()
+
+
+def test_set_values_are_toml_and_apply_before_the_budget_flags():
+    assert parse_set(["agent.gamma=0.95", "game.resolution=RES_320X240", "a.b=[1, 2]"]) == {
+        "agent.gamma": 0.95,
+        "game.resolution": "RES_320X240",
+        "a.b": [1, 2],
+    }
+    assert parse_set(['x.y="quoted"', "x.z=true", "x.n=3e5"]) == {
+        "x.y": "quoted",
+        "x.z": True,
+        "x.n": 300000.0,
+    }
+    assert parse_set(["maps.validation.wad=my.wad"]) == {
+        "maps.validation.wad": str(Path("my.wad").resolve())  # relative to where qd runs
+    }
+    cfg = Options(config="quick", sets=["methods.train.steps=4000", "agent.gamma=0.9"]).config_for(
+        "train"
+    )
+    assert cfg.agent.gamma == 0.9 and cfg.methods["train"].steps == 4000
+    quick = load_config("quick").methods["train"]
+    assert cfg.methods["train"].epsilon.steps == round(quick.epsilon.steps * 4000 / quick.steps)
+    flag_wins = Options(config="quick", sets=["methods.train.steps=4000"], steps=99)
+    assert flag_wins.config_for("train").methods["train"].steps == 99
+
+
+def test_evaluate_without_weights_and_without_a_pretrain_run_is_one_line(tmp_path, measured):
+    code, out = qd("evaluate", "--config", "quick", "--results", tmp_path)
+    assert code == 2
+    assert out == (
+        f"qd: error: --weights: not given, and {tmp_path} holds no complete pretrain run to "
+        "evaluate (run qd pretrain first, or give --weights RUN|FILE)\n"
+    )
+    assert list(tmp_path.iterdir()) == []  # nothing measured, nothing written
+
+
+def _fake_run(folder: Path, method: str, seeds: list[int], finished: list[int], started: str):
+    folder.mkdir(parents=True)
+    run = {"method": method, "seeds": seeds, "started": started}
+    (folder / "run.toml").write_text(tomli_w.dumps({"run": run}))
+    for s in finished:
+        (folder / f"seed={s}").mkdir()
+        (folder / f"seed={s}" / "weights.npz").write_bytes(b"")
+
+
+def test_the_newest_complete_pretrain_run_is_found(tmp_path):
+    assert newest_pretrain_run(tmp_path) is None
+    _fake_run(tmp_path / "old", "pretrain", [0, 1], [0, 1], "2026-01-01T10:00:00+0000")
+    _fake_run(tmp_path / "partial", "pretrain", [0, 1], [0], "2026-01-03T10:00:00+0000")
+    _fake_run(tmp_path / "train", "train", [0], [0], "2026-01-04T10:00:00+0000")
+    (tmp_path / "broken").mkdir()
+    (tmp_path / "broken" / "run.toml").write_text("not [toml")
+    assert newest_pretrain_run(tmp_path) == tmp_path / "old"
+    _fake_run(tmp_path / "grid" / "pretrain", "pretrain", [0], [0], "2026-01-02T10:00:00+0000")
+    assert newest_pretrain_run(tmp_path) == tmp_path / "grid" / "pretrain"
+
+
+def test_resume_command_replaces_resume_name_and_results():
+    argv = ["qd", "train", "--steps", "9", "--name=x", "--results", "r", "--dry-run", "--resume"]
+    assert resume_command(argv, name="t-1", results=Path("out")) == (
+        "qd train --steps 9 --resume --name t-1 --results out"
+    )
+    argv = ["qd", "experiment", "run", "quick", "--results", "my results"]
+    assert resume_command(argv, name=None, results=Path("my results")) == (
+        "qd experiment run quick --resume --results 'my results'"
+    )
+
+
+def test_a_resumed_run_must_be_the_same_run(tmp_path):
+    cfg = load_config("quick")
+    plan = plan_training(cfg, "pretrain", tmp_path / "p", (0, 1), modules=("shooting",))
+    stored = {
+        "run": {"method": "pretrain", "seeds": [0, 1], "modules": ["shooting"]},
+        "config": stored_form(cfg),
+    }
+    assert run_difference(stored, plan, cfg) is None
+    other = {**stored, "run": {**stored["run"], "modules": ["ammo"]}}
+    assert run_difference(other, plan, cfg) == "modules (run: ['ammo'], now: ['shooting'])"
+    fewer = {**stored, "run": {**stored["run"], "seeds": [0]}}
+    assert run_difference(fewer, plan, cfg) == "seeds (run: [0], now: [0, 1])"
+    changed = tomli_w_roundtrip(stored["config"])
+    changed["methods"]["pretrain"]["steps"] = 5
+    assert run_difference({**stored, "config": changed}, plan, cfg) == (
+        "config methods.pretrain.steps (run: 5, now: 20000)"
+    )
+
+
+def tomli_w_roundtrip(data: dict) -> dict:
+    import tomllib
+
+    return tomllib.loads(tomli_w.dumps(data))
+
+
+def _render(display: RunDisplay) -> str:
+    out = io.StringIO()
+    Console(file=out, width=160).print(display._table())
+    return out.getvalue()
+
+
+def test_the_display_shows_the_first_evaluation_and_no_false_eta():
+    d = RunDisplay("run", [0, 1], 2000, plain=True)
+    d(Progress(0, "train", 0, 1000, 0, note="evaluating 0/5"))
+    text = _render(d)
+    assert "train: evaluating 0/5" in text and "0:00:00" not in text
+    assert re.search(r"│\s+1 │\s+waiting │", text)
+    d(Progress(1, "train", 0, 1000, 0, last_eval=12.5))  # its first report: the eval result
+    assert "12.5" in _render(d)
+    d.rows[0].t0 = time.monotonic() - 10  # 500 steps in 10 s: 50 steps/s, 10 s to go
+    d(Progress(0, "train", 500, 1000, 3))
+    row = next(line for line in _render(d).splitlines() if line.startswith("│    0 │"))
+    assert re.search(r"500/1,000 │\s+50 │ 0:00:10 │", row), row
+
+    e = RunDisplay("ev", [0], 10, plain=True, unit="episodes")
+    e(Progress(0, "evaluate", 0, 10, 0))
+    text = _render(e)
+    assert "episodes/s" in text and "0/10" in text and "steps" not in text
+
+
+def test_options_are_declared_once():
+    assert set(TRAINING) == set(OPTIONS)
+    for name, declared in OPTIONS.items():
+        assert declared.type.__metadata__[0].help, name
+    with pytest.raises(QdError, match="--workers: must be >= 1, got 0"):
+        Options(workers=0).check()
+
+
+TINY = ("--config", "quick", "--seeds", "1", "--steps", "300", "--eval-every", "0")
+TINY += ("--eval-episodes", "1", "--workers", "1")
+
+
+@pytest.mark.engine
+def test_evaluate_defaults_to_the_newest_pretrain_run_and_setups_that_fail_leave_nothing(
+    tmp_path, measured
+):
+    res = tmp_path / "res"
+    code, out = qd("pretrain", "--module", "shooting", *TINY, "--results", res, "--name", "pre")
+    assert code == 0, out
+    before = {p: p.read_bytes() for p in res.rglob("*") if p.is_file()}
+
+    # The design card's `qd evaluate --map validation`: no --weights needed.
+    code, out = qd("evaluate", "--map", "validation", "--config", "quick", "--episodes", "2")
+    assert code == 2 and "results holds no complete pretrain run" in out  # (cwd has none)
+    code, out = qd(
+        "evaluate", "--map", "validation", "--config", "quick", "--episodes", "2",
+        "--results", res, "--name", "ev", "--workers", "1",
+    )  # fmt: skip
+    assert code == 0, out
+    assert out.startswith(f"evaluating {res / 'pre'}: the newest complete pretrain run in {res}\n")
+    assert "│ ev  │ evaluate │     1 │          0 │             2 │ new   │" in out
+    assert f"{res / 'ev'}: validation, 2 episodes x 1 seeds: mean score" in out
+
+    # Resuming with another module is another run: refused, naming what differs.
+    code, out = qd("pretrain", "--module", "ammo", *TINY, "--results", res, "--name", "pre",
+                   "--resume")  # fmt: skip
+    assert code == 2 and len(out.strip().splitlines()) == 1
+    assert "cannot resume with other options: modules (run: ['shooting'], now: ['ammo'])" in out
+    assert "; it was started as: qd " in out  # (run.toml's command: here pytest's argv)
+    # Finetuning needs every module: refused before a run folder exists.
+    code, out = qd("finetune", "--from", res / "pre", *TINY, "--results", res, "--name", "ft")
+    assert code == 2 and len(out.strip().splitlines()) == 1
+    assert "no weights for module 'ammo' (it has shooting)" in out
+    # A map whose WAD is missing: refused before a run folder exists.
+    code, out = qd(
+        "evaluate", "--weights", res / "pre", "--config", "quick", "--episodes", "1",
+        "--results", res, "--name", "nowad", "--set", f"maps.validation.wad={tmp_path / 'no.wad'}",
+    )  # fmt: skip
+    assert code == 2 and out == f"qd: error: map 'validation': no such WAD {tmp_path / 'no.wad'}\n"
+    assert sorted(p.name for p in res.iterdir()) == ["ev", "pre"]
+    assert {p: p.read_bytes() for p in (res / "pre").rglob("*") if p.is_file()} == {
+        p: b for p, b in before.items() if p.is_relative_to(res / "pre")
+    }
