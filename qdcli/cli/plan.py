@@ -78,7 +78,8 @@ def print_plan(
             fmt_duration(est) if est else "",
         )
     console().print(table)
-    parallel = "every seed at once" if workers is None else f"{workers} parallel seeds"
+    most = max((r.cost.seeds for r in rows), default=1)
+    parallel = "every seed at once" if workers is None else f"{min(workers, most)} parallel seeds"
     cores = len(available_cores())
     typer.echo(
         f"estimated {fmt_duration(total)}: backend {backend}, {parallel}, "
