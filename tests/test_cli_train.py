@@ -19,8 +19,9 @@ from qdcli.cli.options import OPTIONS, TRAINING, Options, resume_command
 from qdcli.config import load_config, parse_set
 from qdcli.errors import QdError
 from qdcli.run import speed
-from qdcli.run.plan import newest_pretrain_run, plan_training, run_difference, stored_form
+from qdcli.run.plan import newest_pretrain_run, plan_training
 from qdcli.run.progress import Progress
+from qdcli.run.run_toml import RunToml, run_difference, stored_form
 
 runner = CliRunner()
 PLAN = ("--config", "quick", "--seeds", "4", "--steps", "1000", "--eval-every", "500")
@@ -183,18 +184,19 @@ def test_resume_command_replaces_resume_name_and_results():
 def test_a_resumed_run_must_be_the_same_run(tmp_path):
     cfg = load_config("quick")
     plan = plan_training(cfg, "pretrain", tmp_path / "p", (0, 1), modules=("shooting",))
-    stored = {
-        "run": {"method": "pretrain", "seeds": [0, 1], "modules": ["shooting"]},
-        "config": stored_form(cfg),
-    }
-    assert run_difference(stored, plan, cfg) is None
-    other = {**stored, "run": {**stored["run"], "modules": ["ammo"]}}
-    assert run_difference(other, plan, cfg) == "modules (run: ['ammo'], now: ['shooting'])"
-    fewer = {**stored, "run": {**stored["run"], "seeds": [0]}}
-    assert run_difference(fewer, plan, cfg) == "seeds (run: [0], now: [0, 1])"
-    changed = tomli_w_roundtrip(stored["config"])
+    run = {"method": "pretrain", "seeds": [0, 1], "modules": ["shooting"]}
+
+    def stored(run: dict, config: dict) -> RunToml:
+        return RunToml(tmp_path / "p" / "run.toml", run, None, config)
+
+    assert run_difference(stored(run, stored_form(cfg)), plan) is None
+    other = stored({**run, "modules": ["ammo"]}, stored_form(cfg))
+    assert run_difference(other, plan) == "modules (run: ['ammo'], now: ['shooting'])"
+    fewer = stored({**run, "seeds": [0]}, stored_form(cfg))
+    assert run_difference(fewer, plan) == "seeds (run: [0], now: [0, 1])"
+    changed = tomli_w_roundtrip(stored_form(cfg))
     changed["methods"]["pretrain"]["steps"] = 5
-    assert run_difference({**stored, "config": changed}, plan, cfg) == (
+    assert run_difference(stored(run, changed), plan) == (
         "config methods.pretrain.steps (run: 5, now: 20000)"
     )
 
