@@ -14,6 +14,7 @@ from rich.table import Table
 from qdcli.cli.display import RunDisplay
 from qdcli.run.backends import available_cores
 from qdcli.run.execute import execute
+from qdcli.run.lock import hold_run_lock
 from qdcli.run.plan import PlanCost, RunPlan, check_plan
 from qdcli.run.run_toml import check_run_dir
 from qdcli.run.speed import Speed
@@ -95,10 +96,14 @@ def print_plan(
     return total
 
 
-def check(plan: RunPlan, *, resume: bool) -> None:
+def check(plan: RunPlan, *, resume: bool, hold: bool) -> None:
     """Everything that would stop the plan in its first seconds, before anything is
-    printed or written: missing WADs, starting weights, the run folder."""
+    printed or written: missing WADs, starting weights, the run folder. hold: a run to
+    resume is locked now (lock.py), so that a run another qd process holds is refused
+    with its one line before the plan is printed (a --dry-run takes no lock)."""
     check_plan(plan)
+    if resume and hold and plan.run_dir.is_dir():
+        hold_run_lock(plan.run_dir, ["qd", *sys.argv[1:]])
     check_run_dir(plan, resume=resume)
 
 
@@ -114,7 +119,7 @@ def run_with_display(
 ) -> None:
     """`execute.execute` with the live display: makes (or checks, on resume) the plan's
     run folder and runs its tasks. On Ctrl-C: one line with `resume_hint`, exit 130."""
-    check(plan, resume=resume)
+    check(plan, resume=resume, hold=True)
     unit = "episodes" if plan.method == "evaluate" else "steps"
     try:
         with RunDisplay(title or plan.run_dir.name, plan.seeds, plan.work, unit=unit) as display:

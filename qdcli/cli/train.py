@@ -41,7 +41,7 @@ def _plan_and_run(plan: RunPlan, opts: Options) -> bool:
     """Print the plan; unless --dry-run, run it. Returns whether it ran."""
     cfg = plan.config
     check_backend(opts.backend, opts.address)
-    check(plan, resume=opts.resume)
+    check(plan, resume=opts.resume, hold=not opts.dry_run)
     workers = opts.worker_count()
     state = "resume" if opts.resume else "new"
     print_plan(

@@ -85,8 +85,8 @@ def check_run_dir(plan: RunPlan, *, resume: bool) -> None:
     lock (a --dry-run calls it too); `prepare_run_dir` checks again under the lock."""
     if plan.run_dir.exists() and not resume:
         raise QdError(
-            f"{plan.run_dir}: run already exists (continue it with --resume, "
-            "or give the new run another name)"
+            f"{plan.run_dir}: run already exists (use --resume to continue it, "
+            "or --name for a new run)"
         )
     if resume:
         if not has_run_toml(plan.run_dir):
