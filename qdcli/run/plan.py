@@ -150,41 +150,28 @@ def method_phases(
             )
             for mod in modules
         )
+    joint = Phase(
+        name=method,
+        modules=MODULE_NAMES,
+        maps=m.maps,
+        episodes_per_map=m.episodes_per_map,
+        steps=m.steps,
+        alpha=m.alpha,
+        epsilon=m.epsilon,
+        bias=m.bias,
+        eval_map=cfg.evaluation.map,
+        init_weights=init_weights,
+    )
     if method == "finetune_modules":
         # Some modules alone on the method's map, from pretrained weights; evaluated as
         # the combined agent, the other modules frozen at their pretrained weights and
         # every module laid out as finetune's combined agent is (thesis 8.2, Figure 17).
         trained = tuple(x for x in MODULE_NAMES if x in modules)
+        frozen = tuple(x for x in MODULE_NAMES if x not in trained)
         return (
-            Phase(
-                name=method,
-                modules=trained,
-                maps=m.maps,
-                episodes_per_map=m.episodes_per_map,
-                steps=m.steps,
-                alpha=m.alpha,
-                epsilon=m.epsilon,
-                bias=m.bias,
-                eval_map=cfg.evaluation.map,
-                init_weights=init_weights,
-                frozen=tuple(x for x in MODULE_NAMES if x not in trained),
-                eval_bias=cfg.methods["finetune"].bias,
-            ),
+            replace(joint, modules=trained, frozen=frozen, eval_bias=cfg.methods["finetune"].bias),
         )
-    return (
-        Phase(
-            name=method,
-            modules=MODULE_NAMES,
-            maps=m.maps,
-            episodes_per_map=m.episodes_per_map,
-            steps=m.steps,
-            alpha=m.alpha,
-            epsilon=m.epsilon,
-            bias=m.bias,
-            eval_map=cfg.evaluation.map,
-            init_weights=init_weights,
-        ),
-    )
+    return (joint,)
 
 
 def plan_training(
