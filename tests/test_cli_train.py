@@ -270,7 +270,7 @@ def test_evaluate_defaults_to_the_newest_pretrain_run_and_setups_that_fail_leave
                    "--resume")  # fmt: skip
     assert code == 2 and len(out.strip().splitlines()) == 1
     assert "cannot resume with other options: modules (run: ['shooting'], now: ['ammo'])" in out
-    assert "; it was started as: qd " in out  # (run.toml's command: here pytest's argv)
+    assert "; it was started as: qd" in out  # (run.toml's command: here pytest's argv, maybe empty)
     # Finetuning needs every module: refused before a run folder exists.
     code, out = qd("finetune", "--from", res / "pre", *TINY, "--results", res, "--name", "ft")
     assert code == 2 and len(out.strip().splitlines()) == 1
