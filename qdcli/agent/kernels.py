@@ -22,7 +22,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 # Kernel flags (one int, so that a step is one call).
 RECORD = 1  # count the obey statistics of the choice in s'
@@ -40,7 +40,7 @@ def pack(features) -> np.ndarray:
     return np.concatenate(([len(f) for f in features], *features)).astype(np.int64, copy=False)
 
 
-@_jit
+@jit
 def _block_sum(w, base, feats, lo, n):
     # numpy's pairwise_sum (numpy/_core/src/umath/loops_utils.h.src) of
     # w[base + feats[lo:lo + n]]: plain left-to-right below 8 terms, 8 accumulators up
@@ -82,7 +82,7 @@ def _block_sum(w, base, feats, lo, n):
     return _block_sum(w, base, feats, lo, half) + _block_sum(w, base, feats, lo + half, n - half)
 
 
-@_jit
+@jit
 def q_values(w, layout, feats, q, ties, flags):
     """Fill q (M + 1, A): rows 0..M-1 Q_j(s, ·) (0 for a module without features), row
     M their sum over modules with features, in module order (0 if none). Write the
@@ -136,7 +136,7 @@ def q_values(w, layout, feats, q, ties, flags):
     return k
 
 
-@_jit
+@jit
 def record_and_learn(w, layout, s, action, s2, action2, q2, rewards, counters, step, flags):
     """One transition's bookkeeping, in place.
 
@@ -212,6 +212,27 @@ def record_and_learn(w, layout, s, action, s2, action2, q2, rewards, counters, s
         pos += n
 
 
+@jit
+def choose_and_learn(w, layout, s, action, s2, q, ties, rewards, counters, step, flags,
+                     choose_flags, explore_action):  # fmt: skip
+    """A non-terminal transition in one call: `q_values` in s2, the choice, then
+    `record_and_learn` of (s, action, s2, choice). explore_action: the ε-greedy draw's
+    action, or -1 for the greedy one. Returns the choice, BAD_INDEX, or -k when k > 1
+    greedy candidates tie (ties[:k]; nothing recorded or learned yet: the caller draws
+    one and calls record_and_learn itself, so the generator is used in the same order)."""
+    k = q_values(w, layout, s2, q, ties, choose_flags)
+    if k == BAD_INDEX:
+        return BAD_INDEX
+    if explore_action >= 0:
+        choice = explore_action
+    elif k == 1:
+        choice = ties[0]
+    else:
+        return -k
+    record_and_learn(w, layout, s, action, s2, choice, q, rewards, counters, step, flags)
+    return choice
+
+
 _warm = False
 
 
@@ -225,4 +246,5 @@ def warm_up() -> None:
     q, ties, obey = np.zeros((2, 2)), np.zeros(2, np.int64), np.zeros((2, 1), np.int64)
     q_values(w, layout, s, q, ties, 0)
     record_and_learn(w, layout, s, 0, s, 0, q, q[0], obey, np.zeros(3), RECORD | LEARN)
+    choose_and_learn(w, layout, s, 0, s, q, ties, q[0], obey, np.zeros(3), RECORD | LEARN, 0, -1)
     _warm = True

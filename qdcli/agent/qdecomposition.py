@@ -264,20 +264,48 @@ class QDecompositionAgent:
         if `learn`, updates every module with (s, a, r_j, s', a'); then s, a <- s', a'.
         Returns a'. With learn=False no weight is touched.
         """
+        if len(features) != len(self._names):
+            self._copy(features)  # raises the layout error
+        return self.step_packed(
+            rewards, kernels.pack(features), alpha=alpha, epsilon=epsilon, learn=learn
+        )
+
+    def step_packed(
+        self,
+        rewards: np.ndarray,
+        features: np.ndarray,
+        *,
+        alpha: float,
+        epsilon: float,
+        learn: bool = True,
+    ) -> int:
+        """`step` with s' already packed (kernels.pack's format, as
+        encoder.FeatureEncoder writes it). The agent keeps the array as s: leave it
+        unchanged until the next step. One kernel call (two when greedy actions tie)."""
         if self._features is None:
             raise RuntimeError("step() before begin_episode()")
         r = self._rewards(rewards)
-        if len(features) != len(self._names):
-            self._copy(features)  # raises the layout error
-        s2 = kernels.pack(features)
-        next_action = self._choose(s2, epsilon, self._rng)
+        rng = self._rng
+        # The ε draw before the kernel: Q values use no randomness, so the generator is
+        # drawn in the same order as `_choose` draws it.
+        explore = -1
+        if epsilon > 0.0 and rng.random() < epsilon:
+            explore = int(rng.integers(self._n_actions))
         self._lr[1] = alpha
-        kernels.record_and_learn(
-            self._w_flat, self._layout, self._features, self._action, s2, next_action,
-            self._q, r, self._obey, self._lr,
-            self._record_flag | self._learn_flags if learn else self._record_flag,
+        flags = self._record_flag | self._learn_flags if learn else self._record_flag
+        w, layout, s, a = self._w_flat, self._layout, self._features, self._action
+        next_action = kernels.choose_and_learn(
+            w, layout, s, a, features, self._q, self._ties, r, self._obey, self._lr, flags,
+            self._choose_flags, explore,
         )  # fmt: skip
-        self._features = s2
+        if next_action < 0:
+            if next_action == kernels.BAD_INDEX:
+                self._checked(self._unpack(features))  # raises the error naming the module
+            next_action = self._ties.item(int(rng.integers(-next_action)))
+            kernels.record_and_learn(
+                w, layout, s, a, features, next_action, self._q, r, self._obey, self._lr, flags
+            )
+        self._features = features
         self._action = next_action
         return next_action
 

@@ -19,6 +19,7 @@ import numpy as np
 
 from qdcli.agent import schedules
 from qdcli.agent.build import build_agent
+from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modules import NO_EVENTS, Module, build_modules, features_of, step_events
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.agent.weights import (
@@ -219,9 +220,10 @@ class _Seed:
                 self.save_state(st, agent)
         next_ckpt = (st.phase_step // ckpt_every + 1) * ckpt_every
         episode_in_phase = sum(1 for r in st.episode_rows if r["phase"] == phase.name)
+        encoder = FeatureEncoder(modules)
         while st.phase_step < phase.steps:
             map_name = map_for_episode(phase, episode_in_phase)
-            evaluated = self._train_episode(phase, modules, agent, st, map_name, every)
+            evaluated = self._train_episode(phase, modules, encoder, agent, st, map_name, every)
             episode_in_phase += 1
             self._collect_evals(st)
             if st.phase_step >= next_ckpt or (evaluated and save_after_eval):
@@ -235,6 +237,7 @@ class _Seed:
         self,
         phase: Phase,
         modules: list[Module],
+        encoder: FeatureEncoder,
         agent: QDecompositionAgent,
         st: _SeedState,
         map_name: str,
@@ -263,6 +266,7 @@ class _Seed:
         value = schedules.value
         alpha_schedule, epsilon_schedule, phase_steps = phase.alpha, phase.epsilon, phase.steps
         step, attack = session.step, self.attack
+        encode, agent_step = encoder.encode, agent.step_packed
         while True:
             obs2 = step(a)
             ev = step_events(obs, obs2, a, attack)
@@ -281,7 +285,7 @@ class _Seed:
                 end_reason = obs2.end_reason or "timeout"
             else:
                 eps = value(epsilon_schedule, phase_step)
-                a = agent.step(rewards, features_of(modules, obs2), alpha=alpha, epsilon=eps)
+                a = agent_step(rewards, encode(obs2), alpha=alpha, epsilon=eps)
             if every > 0 and phase_step % every == 0 and phase_step < phase_steps:
                 self._evaluate(phase, agent, st)
                 evaluated = True
