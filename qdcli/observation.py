@@ -97,3 +97,47 @@ class Observation:
 
 
 END_REASONS = ("death", "timeout", "all_items", "all_enemies", "no_ammo")
+
+_OBSERVATION_FIELDS = (
+    "step", "health", "armor", "shells", "kills", "x", "y", "angle", "shots", "objects", "rays",
+    "done", "end_reason",
+)  # fmt: skip
+_SET = tuple(Observation.__dict__[name].__set__ for name in _OBSERVATION_FIELDS)
+_set_step, _set_health, _set_armor, _set_shells, _set_kills, _set_x, _set_y = _SET[:7]
+_set_angle, _set_shots, _set_objects, _set_rays, _set_done, _set_end_reason = _SET[7:]
+_new = object.__new__
+_set_kind, _set_distance, _set_bearing, _set_id = (
+    VisibleObjects.__dict__[name].__set__ for name in ("kind", "distance", "bearing", "id")
+)
+
+
+def visible_objects(kind, distance, bearing, id) -> VisibleObjects:  # noqa: A002
+    """`VisibleObjects(...)` at a third of the cost (see `observation`)."""
+    o = _new(VisibleObjects)
+    _set_kind(o, kind)
+    _set_distance(o, distance)
+    _set_bearing(o, bearing)
+    _set_id(o, id)
+    return o
+
+
+def observation(step, health, armor, shells, kills, x, y, angle, shots, objects, rays, done,
+                end_reason) -> Observation:  # fmt: skip
+    """`Observation(...)` with every field given, in field order, at a third of the cost:
+    the frozen dataclass's __init__ sets each slot through object.__setattr__, this sets
+    the slots directly (the game session builds ~3000 a second)."""
+    o = _new(Observation)
+    _set_step(o, step)
+    _set_health(o, health)
+    _set_armor(o, armor)
+    _set_shells(o, shells)
+    _set_kills(o, kills)
+    _set_x(o, x)
+    _set_y(o, y)
+    _set_angle(o, angle)
+    _set_shots(o, shots)
+    _set_objects(o, objects)
+    _set_rays(o, rays)
+    _set_done(o, done)
+    _set_end_reason(o, end_reason)
+    return o

@@ -378,6 +378,26 @@ def features_of(modules: list[Module], obs: Observation) -> list[np.ndarray]:
     ]
 
 
+class StepRewards:
+    """`[m.reward(prev, obs, events) for m in modules]`, calling on a step where nothing
+    happened only the modules whose reward then still varies (a displacement circle or a
+    bump penalty): the others earn their constant idle reward, and their
+    `exploration_progress` stays 0.0. The training loop's per-step call."""
+
+    def __init__(self, modules: list[Module]) -> None:
+        self._modules = modules
+        self._idle = [m._idle_reward for m in modules]
+        self._varying = [(j, m.reward) for j, m in enumerate(modules) if m._idle_reward is None]
+
+    def __call__(self, prev: Observation, obs: Observation, events: StepEvents) -> list[float]:
+        if events is not _NO_EVENTS:
+            return [m.reward(prev, obs, events) for m in self._modules]
+        rewards = self._idle.copy()
+        for j, reward in self._varying:
+            rewards[j] = reward(prev, obs, events)
+        return rewards
+
+
 def build_modules(
     cfg_modules: dict[str, ModuleConfig], names: tuple[str, ...] | list[str], fov: float, bias: bool
 ) -> list[Module]:

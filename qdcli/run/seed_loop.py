@@ -20,7 +20,14 @@ import numpy as np
 from qdcli.agent import schedules
 from qdcli.agent.build import build_agent
 from qdcli.agent.encoder import FeatureEncoder
-from qdcli.agent.modules import NO_EVENTS, Module, build_modules, features_of, step_events
+from qdcli.agent.modules import (
+    NO_EVENTS,
+    Module,
+    StepRewards,
+    build_modules,
+    features_of,
+    step_events,
+)
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.agent.weights import (
     ModuleWeights,
@@ -266,11 +273,11 @@ class _Seed:
         value = schedules.value
         alpha_schedule, epsilon_schedule, phase_steps = phase.alpha, phase.epsilon, phase.steps
         step, attack = session.step, self.attack
-        encode, agent_step = encoder.encode, agent.step_packed
+        encode, agent_step, module_rewards = encoder.encode, agent.step_packed, StepRewards(modules)
         while True:
             obs2 = step(a)
             ev = step_events(obs, obs2, a, attack)
-            rewards = [m.reward(obs, obs2, ev) for m in modules]
+            rewards = module_rewards(obs, obs2, ev)
             module_reward = [t + r for t, r in zip(module_reward, rewards, strict=True)]
             if ev is not NO_EVENTS:
                 tally.add(ev, None)

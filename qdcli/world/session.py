@@ -18,7 +18,13 @@ import vizdoom as vzd
 from qdcli.config import Config, DistanceGrid, GameConfig, MapConfig
 from qdcli.data import data_root
 from qdcli.errors import EngineCrash, QdError
-from qdcli.observation import KIND_BY_ACTOR, Observation, VisibleObjects
+from qdcli.observation import (
+    KIND_BY_ACTOR,
+    Observation,
+    VisibleObjects,
+    observation,
+    visible_objects,
+)
 from qdcli.world import engine
 
 # Order of state.game_variables; engine.create_game registers at least these.
@@ -207,31 +213,22 @@ class GameSession:
     def observe(self) -> Observation:
         """The observation of the current engine state: what step() returns after its
         action (public for `qd bench`, which times it apart from the engine's step)."""
-        # Per step: one get_state, one list of game variables (this runs ~3000 times a
-        # second; see `qd bench`'s stage timings).
-        g = self._game
-        if g.is_episode_finished():
+        # Per step: one get_state (None once the episode has ended), one list of game
+        # variables (this runs ~3000 times a second; see `qd bench`'s stage timings).
+        state = self._game.get_state()
+        if state is None:
             return self._terminal(self._end_reason())
-        state = g.get_state()
-        v = self._pick_vars(state.game_variables.tolist())
-        health, armor, shells, kills, x, y, angle, shots = v
+        health, armor, shells, kills, x, y, angle, shots = self._pick_vars(
+            state.game_variables.tolist()
+        )
         shells = int(shells)
         done = self._ends_on_no_ammo and shells <= 0
-        return Observation(
-            step=self._step,
-            health=health,
-            armor=armor,
-            shells=shells,
-            kills=int(kills),
-            x=x,
-            y=y,
-            angle=angle,
-            shots=int(shots),
-            objects=self._visible(state.labels, x, y, angle) if self._labels else _NO_OBJECTS,
-            rays=self._sample_rays(state.depth_buffer) if self._rays else _NO_RAYS,
-            done=done,
-            end_reason="no_ammo" if done else None,
-        )
+        return observation(
+            self._step, health, armor, shells, int(kills), x, y, angle, int(shots),
+            self._visible(state.labels, x, y, angle) if self._labels else _NO_OBJECTS,
+            self._sample_rays(state.depth_buffer) if self._rays else _NO_RAYS,
+            done, "no_ammo" if done else None,
+        )  # fmt: skip
 
     def _terminal(self, reason: str) -> Observation:
         g = self.game
@@ -283,7 +280,7 @@ class GameSession:
             return _NO_OBJECTS
         # Distances and bearings converted in one call: rows of one (2, n) float32 array.
         distance, bearing = np.array((dists, bearings), np.float32)
-        return VisibleObjects(np.array(kinds, np.int8), distance, bearing, np.array(ids, np.int32))
+        return visible_objects(np.array(kinds, np.int8), distance, bearing, np.array(ids, np.int32))
 
     def _sample_rays(self, depth: np.ndarray) -> np.ndarray:
         if self._ray_flat is None:
