@@ -28,7 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from qdcli.agent.build import build_agent
-from qdcli.agent.modules import build_modules, features_of, step_events
+from qdcli.agent.encoder import FeatureEncoder
+from qdcli.agent.modules import StepRewards, build_modules, features_of, step_events
 from qdcli.config import MODULE_NAMES, Config
 from qdcli.errors import QdError
 from qdcli.world import engine
@@ -111,6 +112,7 @@ def bench_stages(cfg: Config, map_name: str, steps: int, core: int) -> dict[str,
     phase = method_phases(cfg, "train")[0]
     modules = build_modules(cfg.modules, phase.modules, cfg.game.fov, phase.bias)
     agent = build_agent(cfg, modules, np.random.default_rng(0))
+    encoder, module_rewards = FeatureEncoder(modules), StepRewards(modules)
     alpha, epsilon = phase.alpha.start, phase.epsilon.start
     attack = cfg.game.actions.index("ATTACK")
     n = len(cfg.game.actions)
@@ -135,14 +137,14 @@ def bench_stages(cfg: Config, map_name: str, steps: int, core: int) -> dict[str,
                 t2 = clock()
                 ev = step_events(obs, obs2, a, attack)
                 t3 = clock()
-                rewards = [m.reward(obs, obs2, ev) for m in modules]
+                rewards = module_rewards(obs, obs2, ev)
                 t4 = clock()
-                feats = features_of(modules, obs2)
+                feats = encoder.encode(obs2)
                 t5 = clock()
                 if obs2.done:
                     agent.end_episode(rewards, alpha=alpha)
                 else:
-                    a = agent.step(rewards, feats, alpha=alpha, epsilon=epsilon)
+                    a = agent.step_packed(rewards, feats, alpha=alpha, epsilon=epsilon)
                 t6 = clock()
                 engine_t.append(t1 - t0)
                 observe_t.append(t2 - t1)
