@@ -49,13 +49,13 @@ class VisibleObjects:
 
     kind: int8 `Kind` codes; distance: float32 map units from the player;
     bearing: float32 degrees relative to the view direction, in (-180, 180],
-    positive = left of the screen centre; id: int32 engine object ids (stable in an episode).
+    positive = left of the screen centre. (No object ids: nothing read them, and collecting
+    them cost ~4 us of a training step's ~30.)
     """
 
     kind: np.ndarray
     distance: np.ndarray
     bearing: np.ndarray
-    id: np.ndarray
 
     @staticmethod
     def empty() -> VisibleObjects:
@@ -63,7 +63,6 @@ class VisibleObjects:
             kind=np.zeros(0, np.int8),
             distance=np.zeros(0, np.float32),
             bearing=np.zeros(0, np.float32),
-            id=np.zeros(0, np.int32),
         )
 
     def __len__(self) -> int:
@@ -106,18 +105,17 @@ _SET = tuple(Observation.__dict__[name].__set__ for name in _OBSERVATION_FIELDS)
 _set_step, _set_health, _set_armor, _set_shells, _set_kills, _set_x, _set_y = _SET[:7]
 _set_angle, _set_shots, _set_objects, _set_rays, _set_done, _set_end_reason = _SET[7:]
 _new = object.__new__
-_set_kind, _set_distance, _set_bearing, _set_id = (
-    VisibleObjects.__dict__[name].__set__ for name in ("kind", "distance", "bearing", "id")
+_set_kind, _set_distance, _set_bearing = (
+    VisibleObjects.__dict__[name].__set__ for name in ("kind", "distance", "bearing")
 )
 
 
-def visible_objects(kind, distance, bearing, id) -> VisibleObjects:  # noqa: A002
+def visible_objects(kind, distance, bearing) -> VisibleObjects:
     """`VisibleObjects(...)` at a third of the cost (see `observation`)."""
     o = _new(VisibleObjects)
     _set_kind(o, kind)
     _set_distance(o, distance)
     _set_bearing(o, bearing)
-    _set_id(o, id)
     return o
 
 

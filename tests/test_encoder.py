@@ -25,10 +25,7 @@ def observation(rng, *, n_objects, rays, health, armor, shells, edges=()):
     bearing = rng.uniform(-200.0, 200.0, n_objects)
     for i, (d, b) in enumerate(edges[:n_objects]):  # values exactly on edges
         distance[i], bearing[i] = d, b
-    objects = VisibleObjects(
-        kinds, distance.astype(np.float32), bearing.astype(np.float32),
-        np.arange(n_objects, dtype=np.int32),
-    )  # fmt: skip
+    objects = VisibleObjects(kinds, distance.astype(np.float32), bearing.astype(np.float32))
     return Observation(
         step=1, health=health, armor=armor, shells=shells, kills=0, x=0.0, y=0.0,
         angle=0.0, objects=objects, rays=rays,
@@ -87,7 +84,7 @@ def test_nan_objects_and_empty_view():
     nan = np.float32(np.nan)
     objects = VisibleObjects(
         np.array([Kind.MEDIKIT, Kind.IMP], np.int8), np.array([nan, 10.0], np.float32),
-        np.array([0.0, nan], np.float32), np.array([1, 2], np.int32),
+        np.array([0.0, nan], np.float32),
     )  # fmt: skip
     obs = Observation(1, 50.0, 0.0, 20, 0, 0.0, 0.0, 0.0, objects=objects, rays=np.zeros(4, "f4"))
     packed = encoder.encode(obs)

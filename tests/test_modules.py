@@ -87,7 +87,6 @@ def obs(
         kind=np.array([k for k, _, _ in objects], np.int8),
         distance=np.array([d for _, d, _ in objects], np.float32),
         bearing=np.array([b for _, _, b in objects], np.float32),
-        id=np.arange(len(objects), dtype=np.int32),
     )
     return Observation(
         step=0,

@@ -269,18 +269,17 @@ class GameSession:
             if kind is None:  # the player's own weapon sprite, dead monsters, decor
                 continue
             if kinds is None:
-                kinds, dists, bearings, ids = [], [], [], []
+                kinds, dists, bearings = [], [], []
             dx = label.object_position_x - px
             dy = label.object_position_y - py
             kinds.append(kind)
             dists.append(hypot(dx, dy))
             bearings.append((degrees(atan2(dy, dx)) - angle + 180.0) % 360.0 - 180.0)
-            ids.append(label.object_id)
         if kinds is None:
             return _NO_OBJECTS
         # Distances and bearings converted in one call: rows of one (2, n) float32 array.
         distance, bearing = np.array((dists, bearings), np.float32)
-        return visible_objects(np.array(kinds, np.int8), distance, bearing, np.array(ids, np.int32))
+        return visible_objects(np.array(kinds, np.int8), distance, bearing)
 
     def _sample_rays(self, depth: np.ndarray) -> np.ndarray:
         if self._ray_flat is None:
