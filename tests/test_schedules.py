@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from qdcli.agent.schedules import value
+from qdcli.agent.schedules import RateTable, value
 from qdcli.config import Schedule
 
 ALPHA_TRAIN = Schedule(start=0.5, end=0.001, steps=300_000)
@@ -61,3 +61,13 @@ def test_increasing_schedule():
     # Nothing assumes start > end.
     s = Schedule(start=0.0, end=1.0, steps=4)
     assert [value(s, k) for k in range(6)] == [0.0, 0.25, 0.5, 0.75, 1.0, 1.0]
+
+
+def test_rate_table_holds_value_exactly_for_every_step():
+    alpha, epsilon = Schedule(0.1, 0.0, 2500), Schedule(1.0, 0.1, 0)
+    table = RateTable(alpha, epsilon, size=64)
+    for step in [0, 1, 63, 64, 65, 2499, 2500, 3000, 5, 200]:  # forwards, and back again
+        first, alphas, epsilons = table.window(step)
+        for s in (step, step + 1):
+            assert alphas[s - first] == value(alpha, s)
+            assert epsilons[s - first] == value(epsilon, s)

@@ -141,6 +141,7 @@ class QDecompositionAgent:
         self._q = np.zeros((len(names) + 1, self._n_actions))
         self._ties = np.zeros(self._n_actions, np.int64)
         self._lr = np.array([self._gamma, 0.0, float(self._normalize)])  # gamma, alpha, norm
+        self._rewards_shape = (len(names),)
         # In-episode state: s (packed, kernels.pack: a copy, the caller may reuse its
         # buffers) and a, set by begin_episode/step.
         self._features: np.ndarray | None = None
@@ -284,7 +285,9 @@ class QDecompositionAgent:
         unchanged until the next step. One kernel call (two when greedy actions tie)."""
         if self._features is None:
             raise RuntimeError("step() before begin_episode()")
-        r = self._rewards(rewards)
+        r = np.asarray(rewards, dtype=np.float64)  # `_rewards` inline: a call per step less
+        if r.shape != self._rewards_shape:
+            self._rewards(rewards)  # raises
         rng = self._rng
         # The ε draw before the kernel: Q values use no randomness, so the generator is
         # drawn in the same order as `_choose` draws it.
@@ -468,6 +471,6 @@ class QDecompositionAgent:
 
     def _rewards(self, rewards: np.ndarray) -> np.ndarray:
         r = np.asarray(rewards, dtype=np.float64)
-        if r.shape != (len(self._names),):
+        if r.shape != self._rewards_shape:
             raise QdError(f"expected {len(self._names)} module rewards, got {rewards!r}")
         return r

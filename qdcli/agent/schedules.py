@@ -34,3 +34,26 @@ def value(schedule: Schedule, step: int | np.ndarray) -> float | np.ndarray:
     if np.ndim(out) == 0:
         return float(out)
     return out
+
+
+class RateTable:
+    """α and ε for a window of steps, as lists of `value`'s floats, refilled as the steps
+    move past it. Why: right after each engine step every Python call runs on cold caches
+    (~2 us each in `qd bench`'s profile), so the training loop reads its two rates by list
+    index and calls `value` in a batch once per `size` steps."""
+
+    def __init__(self, alpha: Schedule, epsilon: Schedule, size: int = 1024) -> None:
+        self._alpha, self._epsilon, self._size = alpha, epsilon, size
+        self._start, self._end = 0, 0  # steps [start, end) have both values and the next
+        self._alphas: list[float] = []
+        self._epsilons: list[float] = []
+
+    def window(self, step: int) -> tuple[int, list[float], list[float]]:
+        """(first step, α values, ε values) of a window holding steps `step` and
+        `step + 1`; the values at step s are at index s - first."""
+        if not self._start <= step < self._end:
+            steps = range(step, step + self._size + 1)
+            self._start, self._end = step, step + self._size
+            self._alphas = [value(self._alpha, s) for s in steps]
+            self._epsilons = [value(self._epsilon, s) for s in steps]
+        return self._start, self._alphas, self._epsilons

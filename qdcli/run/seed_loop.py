@@ -100,6 +100,7 @@ class _Seed:
         # Spare workers: evaluations run there while training goes on (eval_pool.py).
         self.evals: EvalPool | None = None
         self.phase: Phase | None = None  # the phase running (progress of late evaluations)
+        self.rates: schedules.RateTable | None = None  # its α and ε by step
 
     # -- sessions ----------------------------------------------------------------------
 
@@ -218,6 +219,7 @@ class _Seed:
         every = self.task.eval_every
         ckpt_every = max(1, self.cfg.checkpoint_every)
         self.phase = phase
+        self.rates = schedules.RateTable(phase.alpha, phase.epsilon)
         # Inline, a checkpoint follows each evaluation so that a resume does not redo
         # it; offloaded, that checkpoint would wait for it, so only the cadence counts.
         save_after_eval = self.evals is None
@@ -270,8 +272,8 @@ class _Seed:
         evaluated = False
         end_reason = "budget"
         explorer = explorer_module(modules)
-        value = schedules.value
-        alpha_schedule, epsilon_schedule, phase_steps = phase.alpha, phase.epsilon, phase.steps
+        phase_steps = phase.steps
+        rates, first, last = self.rates, 0, 0  # alphas[s - first], s < last: α at step s
         step, attack = session.step, self.attack
         encode, agent_step, module_rewards = encoder.encode, agent.step_packed, StepRewards(modules)
         while True:
@@ -286,12 +288,15 @@ class _Seed:
             st.phase_step += 1
             st.total_step += 1
             phase_step = st.phase_step
-            alpha = value(alpha_schedule, phase_step - 1)
+            if phase_step >= last:  # α at phase_step - 1, ε at phase_step
+                first, alphas, epsilons = rates.window(phase_step - 1)
+                last = first + len(alphas) - 1
+            alpha = alphas[phase_step - 1 - first]
             if obs2.done:
                 agent.end_episode(rewards, alpha=alpha)
                 end_reason = obs2.end_reason or "timeout"
             else:
-                eps = value(epsilon_schedule, phase_step)
+                eps = epsilons[phase_step - first]
                 a = agent_step(rewards, encode(obs2), alpha=alpha, epsilon=eps)
             if every > 0 and phase_step % every == 0 and phase_step < phase_steps:
                 self._evaluate(phase, agent, st)

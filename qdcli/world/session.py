@@ -37,6 +37,8 @@ DEPTH_UNITS_PER_VALUE = 7.2
 _DEPTH_LUT = np.arange(256).astype(np.float32) * DEPTH_UNITS_PER_VALUE
 # Engine actor name -> Kind code as a plain int (cheaper to collect than the enum).
 _KIND_CODE = {name: int(kind) for name, kind in KIND_BY_ACTOR.items()}
+_kind_code = _KIND_CODE.get
+_hypot, _atan2, _degrees = math.hypot, math.atan2, math.degrees
 
 
 def episode_seed(run_seed: int, stream: str, index: int) -> int:
@@ -213,8 +215,9 @@ class GameSession:
     def observe(self) -> Observation:
         """The observation of the current engine state: what step() returns after its
         action (public for `qd bench`, which times it apart from the engine's step)."""
-        # Per step: one get_state (None once the episode has ended), one list of game
-        # variables (this runs ~3000 times a second; see `qd bench`'s stage timings).
+        # One get_state (None once the episode has ended), one list of game variables, and
+        # no helper calls on the common path: this runs ~3000 times a second, right after
+        # the engine's step, where every Python call is a cold one (`qd bench`'s stages).
         state = self._game.get_state()
         if state is None:
             return self._terminal(self._end_reason())
@@ -223,11 +226,37 @@ class GameSession:
         )
         shells = int(shells)
         done = self._ends_on_no_ammo and shells <= 0
+        objects = _NO_OBJECTS
+        if self._labels:
+            # Per label: Python floats (a step sees ~4 labels, ~1.5 of them objects we know).
+            kinds = None
+            for label in state.labels:
+                kind = _kind_code(label.object_name)
+                if kind is None:  # the player's own weapon sprite, dead monsters, decor
+                    continue
+                if kinds is None:
+                    kinds, dists, bearings = [], [], []
+                dx = label.object_position_x - x
+                dy = label.object_position_y - y
+                kinds.append(kind)
+                dists.append(_hypot(dx, dy))
+                bearings.append((_degrees(_atan2(dy, dx)) - angle + 180.0) % 360.0 - 180.0)
+            if kinds is not None:
+                # Distances and bearings in one call: rows of one (2, n) float32 array.
+                distance, bearing = np.array((dists, bearings), np.float32)
+                objects = visible_objects(np.array(kinds, np.int8), distance, bearing)
+        rays = _NO_RAYS
+        if self._rays:
+            flat = self._ray_flat
+            # uint8 depth: a table lookup gives the same float32 values in fewer calls.
+            rays = (
+                _DEPTH_LUT.take(state.depth_buffer.take(flat))
+                if flat is not None
+                else self._sample_rays(state.depth_buffer)
+            )
         return observation(
             self._step, health, armor, shells, int(kills), x, y, angle, int(shots),
-            self._visible(state.labels, x, y, angle) if self._labels else _NO_OBJECTS,
-            self._sample_rays(state.depth_buffer) if self._rays else _NO_RAYS,
-            done, "no_ammo" if done else None,
+            objects, rays, done, "no_ammo" if done else None,
         )  # fmt: skip
 
     def _terminal(self, reason: str) -> Observation:
@@ -259,40 +288,20 @@ class GameSession:
                 return reason
         return "timeout"
 
-    def _visible(self, labels, px: float, py: float, angle: float) -> VisibleObjects:
-        # Per label: Python floats (a step sees ~4 labels, ~1.5 of them objects we know).
-        kinds = None
-        code = _KIND_CODE.get
-        hypot, atan2, degrees = math.hypot, math.atan2, math.degrees
-        for label in labels:
-            kind = code(label.object_name)
-            if kind is None:  # the player's own weapon sprite, dead monsters, decor
-                continue
-            if kinds is None:
-                kinds, dists, bearings = [], [], []
-            dx = label.object_position_x - px
-            dy = label.object_position_y - py
-            kinds.append(kind)
-            dists.append(hypot(dx, dy))
-            bearings.append((degrees(atan2(dy, dx)) - angle + 180.0) % 360.0 - 180.0)
-        if kinds is None:
-            return _NO_OBJECTS
-        # Distances and bearings converted in one call: rows of one (2, n) float32 array.
-        distance, bearing = np.array((dists, bearings), np.float32)
-        return visible_objects(np.array(kinds, np.int8), distance, bearing)
-
     def _sample_rays(self, depth: np.ndarray) -> np.ndarray:
-        if self._ray_flat is None:
-            h, w = depth.shape
-            spec = self._rays
-            row = min(h - 1, int(spec.row * h))
-            # Ray i looks through the centre of the i-th of `rays` equal screen slices;
-            # as flat indices into the (h, w) buffer, so a step is one take.
-            cols = ((np.arange(spec.rays) + 0.5) * w / spec.rays).astype(np.intp)
-            self._ray_flat = row * w + cols
-        if depth.dtype == np.uint8:  # a table lookup: the same float32 values, fewer calls
-            return _DEPTH_LUT.take(depth.take(self._ray_flat))
-        return depth.take(self._ray_flat).astype(np.float32) * DEPTH_UNITS_PER_VALUE
+        """The rays of a depth buffer; remembers their flat indices for `observe`'s
+        table lookup once the buffer turns out to be uint8 (the engine's depth format)."""
+        h, w = depth.shape
+        spec = self._rays
+        row = min(h - 1, int(spec.row * h))
+        # Ray i looks through the centre of the i-th of `rays` equal screen slices;
+        # as flat indices into the (h, w) buffer, so a step is one take.
+        cols = ((np.arange(spec.rays) + 0.5) * w / spec.rays).astype(np.intp)
+        flat = row * w + cols
+        if depth.dtype == np.uint8:
+            self._ray_flat = flat
+            return _DEPTH_LUT.take(depth.take(flat))
+        return depth.take(flat).astype(np.float32) * DEPTH_UNITS_PER_VALUE
 
 
 _NO_OBJECTS = VisibleObjects.empty()
