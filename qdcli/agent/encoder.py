@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from qdcli.agent.kernels import jit
+from qdcli.agent.kernels import choose_and_learn, jit
 from qdcli.agent.modules import Module, features_of
 from qdcli.observation import Kind, Observation, VisibleObjects
 
@@ -32,7 +32,9 @@ _RULE_VARIABLES = ("health", "armor", "shells")
 _MAX_RULES = 8  # modules.py allows at most 8 ignore rules
 
 _NO_RAYS = np.zeros(0, np.float32)
-RAY_MISMATCH = -1  # encode's answer when the rays are not what a distance module asks for
+# _encode's answer when the rays are not what a distance module asks for (below every
+# answer of choose_and_learn, so that encode_choose_learn can pass it on).
+RAY_MISMATCH = -(1 << 40)
 
 
 class FeatureEncoder:
@@ -44,25 +46,43 @@ class FeatureEncoder:
 
     def __init__(self, modules: list[Module]) -> None:
         self._modules = modules
-        self._spec, self._edges, self._max_r, self._rules, self._seen = _tables(modules)
+        self.tables = _tables(modules)  # (spec, edges, max_r, rules, seen): see _tables
         capacity = len(modules) + sum(m.n_features for m in modules)
         self._buffers = (np.zeros(capacity, np.int64), np.zeros(capacity, np.int64))
         self._turn = 0
-        # Compile (or load from the on-disk cache) now, not in the first training step.
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile both kernels (or load them from the on-disk cache) now, not in the first
+        training step: on an empty view and a one-action agent of these modules' sizes."""
         none = VisibleObjects.empty()
-        _encode(
-            self._spec, self._edges, self._max_r, self._rules, self._seen,
-            none.kind, none.distance, none.bearing, _NO_RAYS, 0.0, 0.0, 0.0, self._buffers[1],
-        )  # fmt: skip
+        view = (none.kind, none.distance, none.bearing, _NO_RAYS, 0.0, 0.0, 0.0)
+        out = self._buffers[1]
+        _encode(*self.tables, *view, out)
+        sizes = [m.n_features for m in self._modules]
+        layout = np.array([np.cumsum([0, *sizes[:-1]]), sizes, [-1] * len(sizes)], np.int64)
+        w, q, ties = np.zeros(sum(sizes)), np.zeros((len(sizes) + 1, 1)), np.zeros(1, np.int64)
+        counters, rewards, step = (
+            np.zeros((2, len(sizes)), np.int64),
+            np.zeros(len(sizes)),
+            np.zeros(3),
+        )
+        encode_choose_learn(
+            *self.tables, *view, out, w, layout, out, 0, q, ties, rewards, counters, step, 0, 0, -1
+        )
+
+    def buffer(self) -> np.ndarray:
+        """The buffer the next encoding goes to (the one not handed out last time)."""
+        out = self._buffers[self._turn]
+        self._turn ^= 1
+        return out
 
     def encode(self, obs: Observation) -> np.ndarray:
         """Packed active indices of every module (kernels.pack's format)."""
-        out = self._buffers[self._turn]
-        self._turn ^= 1
+        out = self.buffer()
         objects = obs.objects
         n = _encode(
-            self._spec, self._edges, self._max_r, self._rules, self._seen,
-            objects.kind, objects.distance, objects.bearing, obs.rays,
+            *self.tables, objects.kind, objects.distance, objects.bearing, obs.rays,
             float(obs.health), float(obs.armor), float(obs.shells), out,
         )  # fmt: skip
         if n == RAY_MISMATCH:
@@ -190,3 +210,17 @@ def _insert_sorted(out, lo, end, cell):
         out[i] = out[i - 1]
     out[k] = cell
     return end + 1
+
+
+@jit
+def encode_choose_learn(spec, edges, max_r, rules, seen, kind, distance, bearing, rays, health,
+                        armor, shells, out, w, layout, s, action, q, ties, rewards, counters,
+                        step, flags, choose_flags, explore_action):  # fmt: skip
+    """`_encode` into out, then kernels.choose_and_learn with out as s': one call for the
+    training step. Returns choose_and_learn's answer, or RAY_MISMATCH."""
+    n = _encode(spec, edges, max_r, rules, seen, kind, distance, bearing, rays, health, armor,
+                shells, out)  # fmt: skip
+    if n == RAY_MISMATCH:
+        return RAY_MISMATCH
+    return choose_and_learn(w, layout, s, action, out, q, ties, rewards, counters, step, flags,
+                            choose_flags, explore_action)  # fmt: skip

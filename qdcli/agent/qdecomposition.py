@@ -39,8 +39,10 @@ from typing import Any
 import numpy as np
 
 from qdcli.agent import arbitrators, kernels
+from qdcli.agent.encoder import RAY_MISMATCH, FeatureEncoder, encode_choose_learn
 from qdcli.config import AgentConfig
 from qdcli.errors import QdError
+from qdcli.observation import Observation
 
 Features = Sequence[np.ndarray]  # one int array of active indices per module
 
@@ -274,15 +276,17 @@ class QDecompositionAgent:
     def step_packed(
         self,
         rewards: np.ndarray,
-        features: np.ndarray,
+        features: np.ndarray | Observation,
         *,
         alpha: float,
         epsilon: float,
         learn: bool = True,
+        encoder: FeatureEncoder | None = None,
     ) -> int:
-        """`step` with s' already packed (kernels.pack's format, as
-        encoder.FeatureEncoder writes it). The agent keeps the array as s: leave it
-        unchanged until the next step. One kernel call (two when greedy actions tie)."""
+        """`step` with s' already packed (kernels.pack's format), or with `encoder`, s' as
+        the Observation whose features the encoder packs in the same compiled call (the
+        training loop's per-step verb: one call, two when greedy actions tie). The agent
+        keeps the packed array as s: leave it unchanged until the next step."""
         if self._features is None:
             raise RuntimeError("step() before begin_episode()")
         r = np.asarray(rewards, dtype=np.float64)  # `_rewards` inline: a call per step less
@@ -297,18 +301,31 @@ class QDecompositionAgent:
         self._lr[1] = alpha
         flags = self._record_flag | self._learn_flags if learn else self._record_flag
         w, layout, s, a = self._w_flat, self._layout, self._features, self._action
-        next_action = kernels.choose_and_learn(
-            w, layout, s, a, features, self._q, self._ties, r, self._obey, self._lr, flags,
-            self._choose_flags, explore,
-        )  # fmt: skip
+        if encoder is None:
+            s2 = features
+            next_action = kernels.choose_and_learn(
+                w, layout, s, a, s2, self._q, self._ties, r, self._obey, self._lr, flags,
+                self._choose_flags, explore,
+            )  # fmt: skip
+        else:
+            obs, s2 = features, encoder.buffer()
+            objects = obs.objects
+            next_action = encode_choose_learn(
+                *encoder.tables, objects.kind, objects.distance, objects.bearing, obs.rays,
+                float(obs.health), float(obs.armor), float(obs.shells), s2,
+                w, layout, s, a, self._q, self._ties, r, self._obey, self._lr, flags,
+                self._choose_flags, explore,
+            )  # fmt: skip
         if next_action < 0:
+            if next_action == RAY_MISMATCH:
+                encoder.encode(obs)  # raises the error naming the module
             if next_action == kernels.BAD_INDEX:
-                self._checked(self._unpack(features))  # raises the error naming the module
+                self._checked(self._unpack(s2))  # raises the error naming the module
             next_action = self._ties.item(int(rng.integers(-next_action)))
             kernels.record_and_learn(
-                w, layout, s, a, features, next_action, self._q, r, self._obey, self._lr, flags
+                w, layout, s, a, s2, next_action, self._q, r, self._obey, self._lr, flags
             )
-        self._features = features
+        self._features = s2
         self._action = next_action
         return next_action
 

@@ -275,7 +275,7 @@ class _Seed:
         phase_steps = phase.steps
         rates, first, last = self.rates, 0, 0  # alphas[s - first], s < last: α at step s
         step, attack = session.step, self.attack
-        encode, agent_step, module_rewards = encoder.encode, agent.step_packed, StepRewards(modules)
+        agent_step, module_rewards = agent.step_packed, StepRewards(modules)
         while True:
             obs2 = step(a)
             ev = step_events(obs, obs2, a, attack)
@@ -297,7 +297,7 @@ class _Seed:
                 end_reason = obs2.end_reason or "timeout"
             else:
                 eps = epsilons[phase_step - first]
-                a = agent_step(rewards, encode(obs2), alpha=alpha, epsilon=eps)
+                a = agent_step(rewards, obs2, alpha=alpha, epsilon=eps, encoder=encoder)
             if every > 0 and phase_step % every == 0 and phase_step < phase_steps:
                 self._evaluate(phase, agent, st)
                 evaluated = True
