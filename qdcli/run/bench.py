@@ -170,14 +170,19 @@ class _RecordingSession(GameSession):
     def new_episode(self, seed: int, record=None):
         if self.t_first is None:
             self.t_first = time.perf_counter()
-        self.episodes.append((int(seed), []))
+        actions: list[int] = []
+        self.episodes.append((int(seed), actions))
+        self._record = actions.append  # one bound call a step: this overhead counts as ours
         return super().new_episode(seed, record)
 
     def step(self, action: int):
-        self.episodes[-1][1].append(int(action))
+        self._record(action)
         obs = super().step(action)
-        self.t_last = time.perf_counter()
+        self.t_last = _clock()
         return obs
+
+
+_clock = time.perf_counter
 
 
 def bench_training(cfg: Config, map_name: str, steps: int, core: int) -> float:
