@@ -493,3 +493,19 @@ def test_agent_matches_a_plain_algorithm_3_exactly(normalize, bias):
         # Bit-identical, not just close: same additions in the same order.
         np.testing.assert_array_equal(agent.weights[f"m{j}"], w)
         assert not np.all(w == 1.0)
+
+
+def test_episode_returns_sum_every_step_and_the_ending_in_step_order():
+    agent = QDecompositionAgent(["a", "b"], [3, 2], 2, gamma=0.9, rng=np.random.default_rng(0))
+    x = [np.array([0, 2]), np.array([1])]
+    agent.begin_episode(x, 0.5)
+    steps = [[0.1, -0.001], [0.2, 1e-17], [1e17, 3.0]]
+    for r in steps[:-1]:
+        agent.step(r, x, alpha=0.1, epsilon=0.5)
+    agent.end_episode(steps[-1], alpha=0.1, learn=False)
+    expected = [0.0, 0.0]
+    for r in steps:
+        expected = [t + v for t, v in zip(expected, r, strict=True)]
+    assert agent.episode_returns() == expected  # exactly: the same additions, same order
+    agent.begin_episode(x, 0.5)
+    assert agent.episode_returns() == [0.0, 0.0]

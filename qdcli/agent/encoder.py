@@ -68,7 +68,22 @@ class FeatureEncoder:
             np.zeros(3),
         )
         encode_choose_learn(
-            *self.tables, *view, out, w, layout, out, 0, q, ties, rewards, counters, step, 0, 0, -1
+            *self.tables,
+            *view,
+            out,
+            w,
+            layout,
+            out,
+            0,
+            q,
+            ties,
+            rewards,
+            rewards.copy(),
+            counters,
+            step,
+            0,
+            0,
+            -1,
         )
 
     def buffer(self) -> np.ndarray:
@@ -214,13 +229,13 @@ def _insert_sorted(out, lo, end, cell):
 
 @jit
 def encode_choose_learn(spec, edges, max_r, rules, seen, kind, distance, bearing, rays, health,
-                        armor, shells, out, w, layout, s, action, q, ties, rewards, counters,
-                        step, flags, choose_flags, explore_action):  # fmt: skip
+                        armor, shells, out, w, layout, s, action, q, ties, rewards, returns,
+                        counters, step, flags, choose_flags, explore_action):  # fmt: skip
     """`_encode` into out, then kernels.choose_and_learn with out as s': one call for the
     training step. Returns choose_and_learn's answer, or RAY_MISMATCH."""
     n = _encode(spec, edges, max_r, rules, seen, kind, distance, bearing, rays, health, armor,
                 shells, out)  # fmt: skip
     if n == RAY_MISMATCH:
         return RAY_MISMATCH
-    return choose_and_learn(w, layout, s, action, out, q, ties, rewards, counters, step, flags,
-                            choose_flags, explore_action)  # fmt: skip
+    return choose_and_learn(w, layout, s, action, out, q, ties, rewards, returns, counters, step,
+                            flags, choose_flags, explore_action)  # fmt: skip

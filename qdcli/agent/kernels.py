@@ -213,13 +213,16 @@ def record_and_learn(w, layout, s, action, s2, action2, q2, rewards, counters, s
 
 
 @jit
-def choose_and_learn(w, layout, s, action, s2, q, ties, rewards, counters, step, flags,
+def choose_and_learn(w, layout, s, action, s2, q, ties, rewards, returns, counters, step, flags,
                      choose_flags, explore_action):  # fmt: skip
-    """A non-terminal transition in one call: `q_values` in s2, the choice, then
+    """A non-terminal transition in one call: the rewards added to the episode's returns
+    (per module, in step order), `q_values` in s2, the choice, then
     `record_and_learn` of (s, action, s2, choice). explore_action: the ε-greedy draw's
     action, or -1 for the greedy one. Returns the choice, BAD_INDEX, or -k when k > 1
     greedy candidates tie (ties[:k]; nothing recorded or learned yet: the caller draws
     one and calls record_and_learn itself, so the generator is used in the same order)."""
+    for j in range(returns.shape[0]):
+        returns[j] += rewards[j]
     k = q_values(w, layout, s2, q, ties, choose_flags)
     if k == BAD_INDEX:
         return BAD_INDEX
@@ -246,5 +249,7 @@ def warm_up() -> None:
     q, ties, obey = np.zeros((2, 2)), np.zeros(2, np.int64), np.zeros((2, 1), np.int64)
     q_values(w, layout, s, q, ties, 0)
     record_and_learn(w, layout, s, 0, s, 0, q, q[0], obey, np.zeros(3), RECORD | LEARN)
-    choose_and_learn(w, layout, s, 0, s, q, ties, q[0], obey, np.zeros(3), RECORD | LEARN, 0, -1)
+    choose_and_learn(
+        w, layout, s, 0, s, q, ties, q[0], np.zeros(1), obey, np.zeros(3), LEARN, 0, -1
+    )
     _warm = True

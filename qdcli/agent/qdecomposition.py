@@ -150,6 +150,8 @@ class QDecompositionAgent:
         self._action: int | None = None
         # Obey statistics of the current episode: (steps with signal, of which obeyed).
         self._obey = np.zeros((2, len(names)), np.int64)
+        # The current episode's rewards summed per module, in step order (the logs' rows).
+        self._returns = np.zeros(len(names))
 
     @classmethod
     def from_config(
@@ -241,6 +243,7 @@ class QDecompositionAgent:
         episode, so a wrong layout fails loudly) and copied: the caller may reuse buffers.
         """
         self._obey[...] = 0
+        self._returns[...] = 0.0
         s = kernels.pack(self._checked(features))
         action = self._choose(s, epsilon, self._rng)
         kernels.record_and_learn(
@@ -304,8 +307,8 @@ class QDecompositionAgent:
         if encoder is None:
             s2 = features
             next_action = kernels.choose_and_learn(
-                w, layout, s, a, s2, self._q, self._ties, r, self._obey, self._lr, flags,
-                self._choose_flags, explore,
+                w, layout, s, a, s2, self._q, self._ties, r, self._returns, self._obey, self._lr,
+                flags, self._choose_flags, explore,
             )  # fmt: skip
         else:
             obs, s2 = features, encoder.buffer()
@@ -313,8 +316,8 @@ class QDecompositionAgent:
             next_action = encode_choose_learn(
                 *encoder.tables, objects.kind, objects.distance, objects.bearing, obs.rays,
                 float(obs.health), float(obs.armor), float(obs.shells), s2,
-                w, layout, s, a, self._q, self._ties, r, self._obey, self._lr, flags,
-                self._choose_flags, explore,
+                w, layout, s, a, self._q, self._ties, r, self._returns, self._obey, self._lr,
+                flags, self._choose_flags, explore,
             )  # fmt: skip
         if next_action < 0:
             if next_action == RAY_MISMATCH:
@@ -332,11 +335,13 @@ class QDecompositionAgent:
     def end_episode(self, rewards: np.ndarray, *, alpha: float, learn: bool = True) -> None:
         """The last action gave `rewards` and ended the episode: target = r_j alone.
 
-        rewards: (n_modules,). The obey statistics stay readable until begin_episode.
+        rewards: (n_modules,). The obey statistics and returns stay readable until
+        begin_episode.
         """
         if self._features is None:
             raise RuntimeError("end_episode() before begin_episode()")
         r = self._rewards(rewards)
+        self._returns += r  # elementwise, as the kernel adds a step's rewards
         if learn:
             self._lr[1] = alpha
             kernels.record_and_learn(
@@ -370,6 +375,11 @@ class QDecompositionAgent:
             name: (obeyed / signal if signal else float("nan"))
             for name, signal, obeyed in zip(self._names, *self._obey.tolist(), strict=True)
         }
+
+    def episode_returns(self) -> list[float]:
+        """Per module (module order): the rewards of this episode's steps and its ending,
+        summed in step order."""
+        return self._returns.tolist()
 
     def episode_obey_counts(self) -> dict[str, tuple[int, int]]:
         """Per module: (steps with signal, of which obeyed) this episode; for pooling."""

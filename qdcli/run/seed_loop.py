@@ -264,10 +264,9 @@ class _Seed:
         alpha0 = schedules.value(phase.alpha, st.phase_step)
         eps0 = schedules.value(phase.epsilon, st.phase_step)
         a = agent.begin_episode(features_of(modules, obs), eps0)
-        # The per-step loop: plain Python lists and local names (~30 µs of Python per
-        # step beside the engine's ~350). Module rewards add up per module in step order,
-        # as a numpy accumulator would.
-        module_reward = [0.0] * len(modules)
+        # The per-step loop: local names, and as few Python calls as possible (right after
+        # the engine's step each one is cold; docs/engine.md, Speed). The agent adds up the
+        # module rewards (episode_returns).
         tally = EpisodeTally()
         evaluated = False
         end_reason = "budget"
@@ -280,7 +279,6 @@ class _Seed:
             obs2 = step(a)
             ev = step_events(obs, obs2, a, attack)
             rewards = module_rewards(obs, obs2, ev)
-            module_reward = [t + r for t, r in zip(module_reward, rewards, strict=True)]
             if ev is not NO_EVENTS:
                 tally.add(ev, None)
             if explorer is not None:
@@ -306,6 +304,7 @@ class _Seed:
             obs = obs2
             if st.total_step % 500 == 0:
                 self._report(st, phase=phase)
+        returns = agent.episode_returns()
         row = {
             "run": self.task.run,
             "method": self.task.method,
@@ -317,7 +316,7 @@ class _Seed:
             "step_end": st.phase_step,
             "steps": st.phase_step - step_start,
             "score": tally.score(map_cfg, (st.phase_step - step_start) * session.frameskip),
-            "reward": float(np.sum(module_reward)),
+            "reward": float(np.sum(returns)),
             "kills": tally.kills,
             "shots": tally.shots,
             "pickups_health": tally.health,
@@ -329,7 +328,7 @@ class _Seed:
             "wall_s": time.perf_counter() - t0,
         }
         for j, m in enumerate(modules):
-            row[f"reward_{m.name}"] = float(module_reward[j])
+            row[f"reward_{m.name}"] = returns[j]
         for name, rate in agent.episode_obey_rates().items():
             row[f"obey_{name}"] = rate
         st.episode_rows.append(row)
