@@ -127,7 +127,7 @@ def test_agent_step_with_the_encoder_is_step_on_features_of(arbitrator):
             bias_index=bias,
             rng=np.random.default_rng(7),
             arbitrator=arbitrator,
-        )  # fmt: skip
+        )
         for _ in range(2)
     ]
     encoder = FeatureEncoder(modules)
