@@ -139,13 +139,12 @@ def bench_stages(cfg: Config, map_name: str, steps: int, core: int) -> dict[str,
                 t3 = clock()
                 rewards = module_rewards(obs, obs2, ev)
                 t4 = clock()
-                t5 = clock()  # features: encoded inside the agent's step (one kernel call)
+                feats = encoder.encode(obs2)  # the loop encodes inside the agent's call;
+                t5 = clock()  # apart here, to show both
                 if obs2.done:
                     agent.end_episode(rewards, alpha=alpha)
                 else:
-                    a = agent.step_packed(
-                        rewards, obs2, alpha=alpha, epsilon=epsilon, encoder=encoder
-                    )
+                    a = agent.step_packed(rewards, feats, alpha=alpha, epsilon=epsilon)
                 t6 = clock()
                 engine_t.append(t1 - t0)
                 observe_t.append(t2 - t1)
