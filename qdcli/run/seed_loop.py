@@ -272,7 +272,7 @@ class _Seed:
         end_reason = "budget"
         explorer = explorer_module(modules)
         phase_steps = phase.steps
-        rates, first, last = self.rates, 0, 0  # alphas[s - first], s < last: α at step s
+        rates, first, last = self.rates, 0, 0  # window: alphas[s - first] = α at step s < last
         step, attack = session.step, self.attack
         agent_step, module_rewards = agent.step_packed, StepRewards(modules)
         while True:
