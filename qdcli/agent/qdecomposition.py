@@ -360,7 +360,13 @@ class QDecompositionAgent:
         is evaluated does not change the training trajectory."""
         if len(features) != len(self._names):
             self._copy(features)  # raises the layout error
-        return self._choose(kernels.pack(features), epsilon, self._rng if rng is None else rng)
+        return self.act_packed(kernels.pack(features), epsilon, rng=rng)
+
+    def act_packed(
+        self, features: np.ndarray, epsilon: float, *, rng: np.random.Generator | None = None
+    ) -> int:
+        """`act` with s already packed (kernels.pack's format, e.g. FeatureEncoder.encode)."""
+        return self._choose(features, epsilon, self._rng if rng is None else rng)
 
     def episode_obey_rates(self) -> dict[str, float]:
         """Per module: the fraction of this episode's action choices (begin_episode and

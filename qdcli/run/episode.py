@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from qdcli.agent.modules import Module, StepEvents, step_events
+from qdcli.agent.encoder import FeatureEncoder
+from qdcli.agent.modules import Module, StepEvents, StepRewards, features_of, step_events
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.config import MapConfig
 from qdcli.run.trace import TraceRow, default_trace_path, write_trace
@@ -67,11 +68,13 @@ def play_episode(
     epsilon: float,
     rng: np.random.Generator,
     record: Path | None = None,
+    encoder: FeatureEncoder | None = None,
 ) -> dict:
     """One frozen-weights episode; returns the evaluation columns of its log row.
 
     record: a `.lmp` path: the engine records a demo there and a step trace is written
     beside it (`<stem>.trace.csv`, see `write_trace`) for `qd replay`'s overlay.
+    encoder: the modules' FeatureEncoder, to reuse one across episodes.
     """
     t0 = time.perf_counter()
     obs = session.new_episode(seed, record=record)
@@ -79,19 +82,19 @@ def play_episode(
         m.reset(obs)
     tally = EpisodeTally()
     explorer = explorer_module(modules)
+    encoder = encoder or FeatureEncoder(modules)
+    module_rewards = StepRewards(modules)
     trace: list[TraceRow] = []
     actions = session.game_cfg.actions
     steps = 0
     while not obs.done:
-        features = [m.features(obs) for m in modules]
-        a = agent.act(features, epsilon, rng=rng)
+        a = agent.act_packed(encoder.encode(obs), epsilon, rng=rng)
         obs2 = session.step(a)
         ev = step_events(obs, obs2, a, attack)
-        for m in modules:  # rewards keep module state (the exploration circle) current
-            m.reward(obs, obs2, ev)
+        module_rewards(obs, obs2, ev)  # keeps module state (the exploration circle) current
         tally.add(ev, explorer)
         if record is not None:
-            top = _top_module(agent, features, a)
+            top = _top_module(agent, features_of(modules, obs), a)
             score = tally.score(session.map, (steps + 1) * session.frameskip)
             trace.append(TraceRow(steps, session.episode_tic(), a, actions[a], top, score))
         obs = obs2

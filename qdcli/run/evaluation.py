@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from qdcli.agent.build import build_agent, weights_file_modules
+from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modules import Module
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.config import Config
@@ -65,6 +66,7 @@ def evaluate_agent(
     record_dir: each episode's demo and trace land there (`qd evaluate --record`).
     """
     rows = []
+    encoder = FeatureEncoder(modules)
     for i in range(episodes):
         record = None
         if record_dir is not None:
@@ -79,6 +81,7 @@ def evaluate_agent(
             epsilon=epsilon,
             rng=rng,
             record=record,
+            encoder=encoder,
         )
         rows.append(
             {
