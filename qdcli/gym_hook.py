@@ -15,15 +15,16 @@ This module is `qdcli.gym_hook`, not under `qdcli/envs/`: importing anything the
 `qdcli/envs/__init__.py`, which imports Gymnasium.
 """
 
-from __future__ import annotations
-
+# No `from __future__ import annotations`: that is one more module at every start.
 import os
 import sys
 
 OPT_OUT_VAR = "QD_NO_GYM_REGISTER"
 TARGET = "gymnasium"
 # Marks our finder on sys.meta_path, whichever copy of this module made it (the .pth's copy
-# is dropped from sys.modules, so a later import makes a second one with a new class).
+# is dropped from sys.modules, so a later import makes a second one with a new class). The
+# .pth line checks it too, so that a second run of the line (Python 3.11 runs a venv's .pth
+# files twice) imports nothing.
 _MARK = "_qd_gymnasium_hook"
 
 
@@ -94,7 +95,7 @@ class GymnasiumFinder:
     """First on sys.meta_path until Gymnasium is loaded: for that one name, the spec the
     other finders give, its loader wrapped in `_RegisteringLoader`."""
 
-    _qd_gymnasium_hook = True
+    _qd_gymnasium_hook = True  # _MARK
 
     def __init__(self) -> None:
         self._finding = False  # another hook that asks every finder (us too) must not loop
