@@ -76,10 +76,6 @@ def install(warn: bool = True) -> None:
         sys.meta_path.insert(0, GymnasiumFinder())
 
 
-def uninstall() -> None:
-    sys.meta_path[:] = [f for f in sys.meta_path if not getattr(f, _MARK, False)]
-
-
 def install_at_start() -> None:
     """The .pth line's call. Installs, then forgets this module and the `qdcli` package
     (unless Gymnasium was there already and they are in use): at interpreter start the

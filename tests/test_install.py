@@ -109,8 +109,8 @@ def test_the_wheel_runs_from_an_empty_folder(installed, tmp_path):
     assert list(tmp_path.iterdir()) == []  # nothing written where it ran
 
 
-# gymnasium.make by id, qdcli not imported by hand: Gymnasium 1.x has no plugin entry
-# points, the "module:id" form imports the registering package.
+# gymnasium.make by id, qdcli not imported by hand, and without the .pth hook (-S): the
+# "module:id" form imports the registering package.
 _GYM_MAKE = """
 import sys
 import gymnasium as gym

@@ -2,8 +2,11 @@
 
 `qd/<Map>-v0` (doom_env.DoomEnv: scalar reward) and `qd/<Map>-mo-v0` (mo.MODoomEnv: the
 five module rewards as a vector), one of each per map, e.g. `qd/Validation-v0`.
-Gymnasium 1.x has no plugin entry points any more: without importing this package first,
-`gymnasium.make("qdcli.envs:qd/Validation-v0")` imports it through the id.
+Gymnasium 1.x has no plugin entry points any more; in an environment where qd is installed,
+qdcli-gymnasium.pth's hook (qdcli/gym_hook.py) imports this package right after any
+`import gymnasium`, so `gymnasium.make("qd/Validation-v0")` needs no import of ours (off
+with QD_NO_GYM_REGISTER=1). Without the hook, `gymnasium.make("qdcli.envs:qd/Validation-v0")`
+imports it through the id. Registering imports no env module: entry points are strings.
 Keyword arguments of `gymnasium.make` go to the env: config=, obs_type=, bias=.
 """
 
