@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 
 .PHONY: setup demo test lint clean
 
-$(BIN)/qd: pyproject.toml
+$(BIN)/qd: pyproject.toml setup.py qdcli-gymnasium.pth
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[dev,video,ray,mo]'
