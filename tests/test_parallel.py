@@ -20,7 +20,7 @@ from qdcli.config import load_config
 from qdcli.errors import QdError
 from qdcli.run import backends as parallel
 from qdcli.run import cores
-from qdcli.run.bench import parse_workers, run_scaling
+from qdcli.run.bench import measure_workers, parse_workers, run_scaling
 from qdcli.run.checkpoint import checkpoint_path, load_checkpoint
 from qdcli.run.ship import STAGING_ENV
 from qdcli.world.engine_guard import engines_of
@@ -222,3 +222,10 @@ def test_scaling_reports_aggregate_and_efficiency():
     assert rows[1]["efficiency"] == pytest.approx(rows[1]["steps_per_s"] / (2 * single), abs=1e-3)
     assert all(r["steps_per_s"] > 50 for r in rows)
     assert len(rows[1]["worker_steps_per_s"]) == 2
+
+
+def test_scaling_refuses_more_workers_than_cores_instead_of_waiting():
+    cfg = load_config(REPO / "experiments" / "quick.toml")
+    n = len(os.sched_getaffinity(0)) + 1
+    with pytest.raises(QdError, match=f"{n} workers, but only {n - 1} cores"):
+        measure_workers(cfg, "deathmatch_practice", 300, n)

@@ -305,6 +305,8 @@ def measure_workers(cfg: Config, map_name: str, steps: int, n: int) -> dict:
     worker's wall time (engine start included), so stragglers count against it."""
     ctx = mp.get_context("spawn")
     cores = sorted(os.sched_getaffinity(0))[:n]
+    if len(cores) < n:  # the barrier would wait for workers that never start
+        raise QdError(f"bench: {n} workers, but only {len(cores)} cores are available")
     start = ctx.Barrier(n)
     out = ctx.Queue()
     procs = [
