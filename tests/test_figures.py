@@ -229,9 +229,24 @@ def test_validation_offset_and_pretrained_line(tmp_path):
     assert list(ref_line.get_ydata()) == [60.0, 60.0]
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
     assert any(lb.startswith("pretrained only") for lb in labels) and len(labels) == 3
+    assert ax.get_xlabel() == "learning steps (finetuning shifted by its pretraining)"
     max_ax = d["validation-max"].figure.axes[0]
     tr_max = next(ln for ln in max_ax.get_lines() if ln.get_label().startswith("train"))
     assert tr_max.get_ydata()[-1] == pytest.approx(300.0)
+
+
+def test_curves_on_the_same_scores_stay_apart_by_their_markers(tmp_path):
+    # Two agents that never score (e.g. two PPO baselines at 0) beside one that learns: the
+    # flat lines coincide, their markers differ; nothing was shifted, so the x label says
+    # only what the axis is.
+    for name, final in (("a", (0, 0, 0)), ("b", (0, 0, 0)), ("c", (100, 200, 300))):
+        train_run(tmp_path, name, final=final)
+    drawn, _ = curve_figures.figures_for_runs([tmp_path / n for n in "abc"], opts())
+    ax = by_stem(drawn)["validation"].figure.axes[0]
+    lines = {ln.get_label().split(" ")[0]: ln for ln in ax.get_lines()}
+    assert list(lines["a"].get_ydata()) == list(lines["b"].get_ydata())
+    assert [lines[n].get_marker() for n in "abc"] == list(curve_figures.CURVE_MARKERS[:3])
+    assert ax.get_xlabel() == curve_figures.STEP_LABEL
 
 
 def test_figure_16_maximum_is_the_best_episode_unless_asked_for_the_best_seed(tmp_path):

@@ -55,6 +55,10 @@ STEP_LABEL = "learning steps"
 
 CURVE_COLUMNS = ("step", "mean", "lo", "hi", "min", "max", "seeds")
 
+# Validation curves have few points and often lie on each other (e.g. two agents at 0):
+# each gets its own marker as well as its colour.
+CURVE_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*", "<", ">")
+
 MAXIMA = ("episode", "seed")  # Options.maximum
 _MAX_COLUMN = {"episode": "max_episode", "seed": "max"}
 _MAX_WORDS = {"episode": "best episode across seeds", "seed": "best seed's mean"}
@@ -350,12 +354,13 @@ def validation_figures(
     if not curves:
         return [], [f"{r.name}: an evaluate run is drawn only as a reference line" for r in refs]
     mean_ax, max_ax = plots.new_axes((8.0, 5.0)), plots.new_axes((8.0, 5.0))
-    frames, maxes = [], {}
+    frames, maxes, shifted = [], {}, False
     for i, run in enumerate(curves):
         offset = 0
         if run.method in FINETUNE_METHODS:
             offset, note = pretrain_offset(run)
             notes += [note] if note else []
+            shifted = shifted or offset > 0
         frame = eval_curve_frame(evals[run.name], options, offset)
         label = _curve_label(run)
         plots.curve(
@@ -366,6 +371,7 @@ def validation_figures(
             frame["hi"].to_numpy(),
             label=f"{label}, {_seeds(frame)} seeds",
             color=f"C{i % 10}",
+            marker=CURVE_MARKERS[i % len(CURVE_MARKERS)],
         )
         maxes[label] = (frame["step"].to_numpy(), frame[_MAX_COLUMN[options.maximum]].to_numpy())
         frames.append(_ident(run, frame, map=map_name, kind="curve"))
@@ -378,9 +384,10 @@ def validation_figures(
         )
         frames.append(frame)
     data = pd.concat(frames, ignore_index=True)
+    xlabel = STEP_LABEL + (" (finetuning shifted by its pretraining)" if shifted else "")
     for ax, what in ((mean_ax, f"mean, {options.band} across seeds"), (max_ax, max_words)):
         ax.set_title(f"Evaluation score on {map_name} ({what})", fontsize=plots.TITLE_SIZE)
-        ax.set_xlabel(STEP_LABEL + " (finetuning shifted by its pretraining)", fontsize=10)
+        ax.set_xlabel(xlabel, fontsize=10)
         ax.set_ylabel("mean evaluation score", fontsize=plots.LABEL_SIZE)
         # Legends were built before the reference lines were added: rebuild once.
         ax.legend(loc="best", frameon=False, fontsize=plots.LEGEND_SIZE)

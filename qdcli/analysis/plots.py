@@ -79,6 +79,7 @@ def curve(
     *,
     label: str,
     color: str | None = None,
+    marker: str | None = None,
     minmax: tuple[np.ndarray, np.ndarray] | None = None,
     x_offset: float = 0.0,
     title: str | None = None,
@@ -88,15 +89,16 @@ def curve(
     """Mean learning curve with its shaded confidence band (Figures 7, 8, 10-12, 14, 15, 17).
 
     x: (points,) training steps; mean, lo, hi: (points,) from `stats.mean_ci` (lo/hi may
-    be None for a bare line). minmax: optional (min, max) across seeds, each (points,),
-    drawn as thin dashed lines in the same colour (Figure 10). x_offset shifts the curve
-    right, e.g. by the pretraining steps for finetuning methods (Figure 15).
+    be None for a bare line). marker: a matplotlib marker at every point (None: none),
+    so curves on the same values stay apart. minmax: optional (min, max) across seeds,
+    each (points,), drawn as thin dashed lines in the same colour (Figure 10). x_offset
+    shifts the curve right, e.g. by the pretraining steps for finetuning methods (Figure 15).
     Draws 1 line (+2 for minmax) and 1 PolyCollection for the band. Returns ax.
     """
     ax = new_axes() if ax is None else ax
     x = _vector("x", x) + x_offset
     mean = _vector("mean", mean, x.size)
-    (line,) = ax.plot(x, mean, lw=2.0, color=color, label=label)
+    (line,) = ax.plot(x, mean, lw=2.0, color=color, marker=marker, ms=6, label=label)
     color = line.get_color()
     if lo is not None and hi is not None:
         lo, hi = _vector("lo", lo, x.size), _vector("hi", hi, x.size)
