@@ -9,6 +9,8 @@ import pandas as pd
 import pytest
 import tomli_w
 import typer
+from matplotlib import colors as mcolors
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import PolyCollection, QuadMesh
 from typer.testing import CliRunner
 
@@ -247,6 +249,34 @@ def test_curves_on_the_same_scores_stay_apart_by_their_markers(tmp_path):
     assert list(lines["a"].get_ydata()) == list(lines["b"].get_ydata())
     assert [lines[n].get_marker() for n in "abc"] == list(curve_figures.CURVE_MARKERS[:3])
     assert ax.get_xlabel() == curve_figures.STEP_LABEL
+
+
+def test_a_grid_s_comparison_keeps_its_reference_colour_and_legend_off_the_curves(tmp_path):
+    # Eight curves (the arbitrators grid) and the pretrained-only line: the line's colour is
+    # none of the curves' (tab:purple is the fifth's), the nine entries go below the axes.
+    names = [f"r{i}" for i in range(8)]
+    for name in names:
+        train_run(tmp_path, name)
+    evaluate_run(tmp_path)
+    dirs = [tmp_path / n for n in [*names, "pretrained"]]
+    fig = by_stem(curve_figures.figures_for_runs(dirs, opts())[0])["validation"].figure
+    ax = fig.axes[0]
+    lines = {ln.get_label().split(" ")[0]: ln for ln in ax.get_lines()}
+    curve_colours = {mcolors.to_hex(lines[n].get_color()) for n in names}
+    assert len(curve_colours) == 8
+    assert mcolors.to_hex(lines["pretrained"].get_color()) not in curve_colours
+    FigureCanvasAgg(fig).draw()
+    legend = ax.get_legend()
+    assert len(legend.get_texts()) == 9
+    assert legend.get_window_extent().y1 <= ax.get_window_extent().y0
+    # A few entries stay inside the axes, and the single reference keeps its purple.
+    fig = by_stem(curve_figures.figures_for_runs(dirs[:2] + dirs[-1:], opts())[0])
+    ax = fig["validation"].figure.axes[0]
+    FigureCanvasAgg(ax.figure).draw()
+    middle = ax.get_legend().get_window_extent().get_points().mean(axis=0)
+    assert ax.get_window_extent().contains(*middle)
+    ref = next(ln for ln in ax.get_lines() if ln.get_label().startswith("pretrained"))
+    assert mcolors.to_hex(ref.get_color()) == mcolors.to_hex("tab:purple")
 
 
 def test_figure_16_maximum_is_the_best_episode_unless_asked_for_the_best_seed(tmp_path):

@@ -59,6 +59,8 @@ CURVE_COLUMNS = ("step", "mean", "lo", "hi", "min", "max", "seeds")
 # each gets its own marker as well as its colour.
 CURVE_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*", "<", ">")
 
+LEGEND_INSIDE = 5  # a comparison figure's legend entries drawn inside its axes
+
 MAXIMA = ("episode", "seed")  # Options.maximum
 _MAX_COLUMN = {"episode": "max_episode", "seed": "max"}
 _MAX_WORDS = {"episode": "best episode across seeds", "seed": "best seed's mean"}
@@ -390,11 +392,22 @@ def validation_figures(
         ax.set_xlabel(xlabel, fontsize=10)
         ax.set_ylabel("mean evaluation score", fontsize=plots.LABEL_SIZE)
         # Legends were built before the reference lines were added: rebuild once.
-        ax.legend(loc="best", frameon=False, fontsize=plots.LEGEND_SIZE)
+        _comparison_legend(ax, len(curves) + len(refs))
     return [
         Drawn("validation", mean_ax.figure, data),
         Drawn("validation-max", max_ax.figure, data),
     ], notes
+
+
+def _comparison_legend(ax, entries: int) -> None:
+    """The legend inside the axes for a few entries; below them, in two columns, for
+    more than LEGEND_INSIDE (a grid's eight curves would cover the curves)."""
+    if entries <= LEGEND_INSIDE:
+        ax.legend(loc="best", frameon=False, fontsize=plots.LEGEND_SIZE)
+        return
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, frameon=False,
+              fontsize=plots.LEGEND_SIZE)  # fmt: skip
+    ax.figure.set_size_inches(9.0, 5.0 + 0.25 * math.ceil(entries / 2))
 
 
 def _references(
@@ -406,7 +419,8 @@ def _references(
     for j, run in enumerate(refs):
         level = reference_level(evals[run.name], options)
         name = "pretrained only" if len(refs) == 1 else f"pretrained only ({run.name})"
-        color = "tab:purple" if j == 0 else f"C{(after + j) % 10}"
+        # tab:purple is the 5th curve's colour (C4): with 5 or more curves, the next free one.
+        color = "tab:purple" if j == 0 and after <= 4 else f"C{(after + j) % 10}"
         columns = ("mean", "lo", "hi", "max", "max_episode", "seeds", "episodes", "ci_unit")
         ref = pd.DataFrame({c: [level[c]] for c in columns})
         ref.insert(0, "step", math.nan)
