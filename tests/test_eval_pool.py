@@ -67,3 +67,22 @@ def test_spare_workers_go_round_robin_to_evaluating_seeds():
     assert share_spare_workers(tasks, 0) == tasks
     evaluate = EvalTask(Path("r"), "r", 0, None, Path("w"), None, 1, 0.0)
     assert share_spare_workers([evaluate], 3) == [evaluate]
+
+
+@pytest.mark.skipif(len(available_cores()) < 2, reason="needs a spare core")
+def test_a_pinned_seeds_evaluator_runs_on_a_core_of_its_own():
+    """A seed process is pinned to its core, so its evaluators inherit that one core:
+    they must look for a free slot among the cores the seed had before pinning."""
+    import os
+
+    from qdcli.run.cores import core_slot
+    from qdcli.run.eval_pool import EvalPool
+
+    with core_slot() as seed_core:
+        assert os.sched_getaffinity(0) == {seed_core}
+        pool = EvalPool(1)
+        try:
+            evaluator = pool._pool.submit(os.sched_getaffinity, 0).result(timeout=60)
+        finally:
+            pool.close()
+    assert len(evaluator) == 1 and seed_core not in evaluator

@@ -61,7 +61,7 @@ from pathlib import Path
 
 from qdcli.errors import QdError
 from qdcli.run.checkpoint import checkpoint_path, load_checkpoint
-from qdcli.run.cores import available_cores, claim_core, core_slot
+from qdcli.run.cores import available_cores, claim_core, core_slot, pin
 from qdcli.run.eval_pool import share_spare_workers
 from qdcli.run.events import append_event
 from qdcli.run.logs import seed_dir
@@ -270,7 +270,7 @@ def _init_worker(parent: int, progress_q) -> None:
     claim = claim_core()  # the slot's lock fd stays open until this worker exits
     if claim is not None:
         _worker_core = claim[0]
-        os.sched_setaffinity(0, {_worker_core})
+        pin(_worker_core)
 
 
 def _work(task: Task) -> None:

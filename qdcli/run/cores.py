@@ -23,6 +23,25 @@ def available_cores() -> list[int]:
     return sorted(os.sched_getaffinity(0))
 
 
+_unpinned: list[int] | None = None  # this process's cores before `pin` narrowed them
+
+
+def pin(core: int) -> None:
+    """Pin this process (and the processes and engines it starts) to `core`, noting
+    the cores it had first (`machine_cores`)."""
+    global _unpinned
+    if _unpinned is None:
+        _unpinned = available_cores()
+    os.sched_setaffinity(0, {core})
+
+
+def machine_cores() -> list[int]:
+    """The cores this process could use before it pinned itself: where the processes
+    it starts look for a free slot of their own (a pinned seed's spare evaluators would
+    otherwise inherit its one core and share it)."""
+    return list(_unpinned) if _unpinned is not None else available_cores()
+
+
 def core_slot_dir() -> Path:
     return Path(tempfile.gettempdir()) / f"qd-core-slots-{os.getuid()}"
 
@@ -55,7 +74,7 @@ def core_slot(cores: Sequence[int] | None = None) -> Iterator[int | None]:
     core, fd = claim
     before = os.sched_getaffinity(0)
     try:
-        os.sched_setaffinity(0, {core})
+        pin(core)
         yield core
     finally:
         os.sched_setaffinity(0, before)

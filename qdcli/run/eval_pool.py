@@ -30,7 +30,7 @@ from dataclasses import replace
 from qdcli.agent.modules import Module
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.errors import EngineCrash
-from qdcli.run.cores import claim_core
+from qdcli.run.cores import claim_core, machine_cores, pin
 from qdcli.run.evaluation import EvalPoint, eval_rng, evaluate_agent
 from qdcli.run.tasks import Phase, SeedTask
 from qdcli.world.session import GameSession
@@ -70,15 +70,16 @@ _sessions: dict[str, GameSession] = {}
 _core: int | None = None  # this evaluator's core slot (None: every slot taken, unpinned)
 
 
-def _init_evaluator(parent: int) -> None:
+def _init_evaluator(parent: int, cores: list[int]) -> None:
+    """cores: the seed process's own before it pinned itself (it inherits one core)."""
     global _core
     from qdcli.run.backends import die_with_parent, prepare_worker_process  # imports us
 
     die_with_parent(parent)
-    claim = claim_core()  # the slot's lock fd stays open until this process exits
+    claim = claim_core(cores)  # the slot's lock fd stays open until this process exits
     if claim is not None:
         _core = claim[0]
-        os.sched_setaffinity(0, {_core})
+        pin(_core)
     prepare_worker_process()
 
 
@@ -118,7 +119,7 @@ class EvalPool:
             self._workers,
             mp_context=mp.get_context("spawn"),
             initializer=_init_evaluator,
-            initargs=(os.getpid(),),
+            initargs=(os.getpid(), machine_cores()),
         )
 
     def submit(
