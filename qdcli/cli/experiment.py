@@ -215,7 +215,9 @@ def bench(
     if counts is not None:
         result["scaling"] = run_scaling(cfg, map_name, steps, counts)
         if counts[-1] >= 2:  # an eval-heavy seed, evaluations inline vs one spare worker
-            result["eval_offload"] = measure_eval_offload(cfg, steps, steps // 4, 5)
+            # twice the steps, 10 episodes every half: enough evaluation that a spare
+            # worker has something to take off the critical path, past its start-up
+            result["eval_offload"] = measure_eval_offload(cfg, 2 * steps, steps // 2, 10)
     if as_json:
         typer.echo(json.dumps(result))
         return
