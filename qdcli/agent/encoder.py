@@ -59,32 +59,14 @@ class FeatureEncoder:
         view = (none.kind, none.distance, none.bearing, _NO_RAYS, 0.0, 0.0, 0.0)
         out = self._buffers[1]
         _encode(*self.tables, *view, out)
-        sizes = [m.n_features for m in self._modules]
-        layout = np.array([np.cumsum([0, *sizes[:-1]]), sizes, [-1] * len(sizes)], np.int64)
-        w, q, ties = np.zeros(sum(sizes)), np.zeros((len(sizes) + 1, 1)), np.zeros(1, np.int64)
-        counters, rewards, step = (
-            np.zeros((2, len(sizes)), np.int64),
-            np.zeros(len(sizes)),
-            np.zeros(3),
-        )
-        encode_choose_learn(
-            *self.tables,
-            *view,
-            out,
-            w,
-            layout,
-            out,
-            0,
-            q,
-            ties,
-            rewards,
-            rewards.copy(),
-            counters,
-            step,
-            0,
-            0,
-            -1,
-        )
+        m = len(self._modules)
+        sizes = [mod.n_features for mod in self._modules]
+        layout = np.array([np.cumsum([0, *sizes[:-1]]), sizes, [-1] * m], np.int64)
+        agent = (  # w, layout, s, action, q, ties, rewards, returns, counters, step
+            np.zeros(sum(sizes)), layout, out, 0, np.zeros((m + 1, 1)), np.zeros(1, np.int64),
+            np.zeros(m), np.zeros(m), np.zeros((2, m), np.int64), np.zeros(3),
+        )  # fmt: skip
+        encode_choose_learn(*self.tables, *view, out, *agent, 0, 0, -1)
 
     def buffer(self) -> np.ndarray:
         """The buffer the next encoding goes to (the one not handed out last time)."""
