@@ -61,7 +61,7 @@ from pathlib import Path
 
 from qdcli.errors import QdError
 from qdcli.run.checkpoint import checkpoint_path, load_checkpoint
-from qdcli.run.cores import available_cores, claim_core, core_slot, pin
+from qdcli.run.cores import available_cores, core_slot, pin_for_life
 from qdcli.run.eval_pool import share_spare_workers
 from qdcli.run.events import append_event
 from qdcli.run.logs import seed_dir
@@ -267,10 +267,7 @@ def _init_worker(parent: int, progress_q) -> None:
     global _worker_core, _worker_progress
     die_with_parent(parent)
     _worker_progress = progress_q
-    claim = claim_core()  # the slot's lock fd stays open until this worker exits
-    if claim is not None:
-        _worker_core = claim[0]
-        pin(_worker_core)
+    _worker_core = pin_for_life()
 
 
 def _work(task: Task) -> None:

@@ -35,6 +35,17 @@ def pin(core: int) -> None:
     os.sched_setaffinity(0, {core})
 
 
+def pin_for_life(cores: Sequence[int] | None = None) -> int | None:
+    """A worker process's start: claim a free slot of `cores` (default: its affinity)
+    and pin to it until the process exits (the lock fd is left open on purpose); the
+    core, or None when every slot is taken (then it runs unpinned)."""
+    claim = claim_core(cores)
+    if claim is None:
+        return None
+    pin(claim[0])
+    return claim[0]
+
+
 def machine_cores() -> list[int]:
     """The cores this process could use before it pinned itself: where the processes
     it starts look for a free slot of their own (a pinned seed's spare evaluators would

@@ -30,7 +30,7 @@ from dataclasses import replace
 from qdcli.agent.modules import Module
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.errors import EngineCrash
-from qdcli.run.cores import claim_core, machine_cores, pin
+from qdcli.run.cores import machine_cores, pin_for_life
 from qdcli.run.evaluation import EvalPoint, eval_rng, evaluate_agent
 from qdcli.run.tasks import Phase, SeedTask
 from qdcli.world.session import GameSession
@@ -76,10 +76,7 @@ def _init_evaluator(parent: int, cores: list[int]) -> None:
     from qdcli.run.backends import die_with_parent, prepare_worker_process  # imports us
 
     die_with_parent(parent)
-    claim = claim_core(cores)  # the slot's lock fd stays open until this process exits
-    if claim is not None:
-        _core = claim[0]
-        pin(_core)
+    _core = pin_for_life(cores)
     prepare_worker_process()
 
 
