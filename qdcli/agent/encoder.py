@@ -23,7 +23,7 @@ import numpy as np
 
 from qdcli.agent.kernels import choose_and_learn, jit
 from qdcli.agent.modules import Module, features_of
-from qdcli.observation import Kind, Observation, VisibleObjects
+from qdcli.observation import Kind, Observation
 
 # spec columns, one row per module
 _OBJECT, _N_ANGLE, _N_RULES, _BIAS, _RAYS, _BINS, _DIST_LO, _N_INNER, _ANGLE_LO = range(9)
@@ -31,10 +31,18 @@ _SPEC_COLUMNS = 9
 _RULE_VARIABLES = ("health", "armor", "shells")
 _MAX_RULES = 8  # modules.py allows at most 8 ignore rules
 
-_NO_RAYS = np.zeros(0, np.float32)
 # _encode's answer when the rays are not what a distance module asks for (below every
 # answer of choose_and_learn, so that encode_choose_learn can pass it on).
 RAY_MISMATCH = -(1 << 40)
+
+
+def _view(obs: Observation) -> tuple:
+    """An observation as the kernels' arguments (visible objects, rays, ignore-rule state)."""
+    objects = obs.objects
+    return (
+        objects.kind, objects.distance, objects.bearing, obs.rays,
+        float(obs.health), float(obs.armor), float(obs.shells),
+    )  # fmt: skip
 
 
 class FeatureEncoder:
@@ -55,8 +63,7 @@ class FeatureEncoder:
     def _warm_up(self) -> None:
         """Compile both kernels (or load them from the on-disk cache) now, not in the first
         training step: on an empty view and a one-action agent of these modules' sizes."""
-        none = VisibleObjects.empty()
-        view = (none.kind, none.distance, none.bearing, _NO_RAYS, 0.0, 0.0, 0.0)
+        view = _view(Observation(0, 0.0, 0.0, 0, 0, 0.0, 0.0, 0.0))
         out = self._buffers[1]
         _encode(*self.tables, *view, out)
         m = len(self._modules)
@@ -68,7 +75,7 @@ class FeatureEncoder:
         )  # fmt: skip
         encode_choose_learn(*self.tables, *view, out, *agent, 0, 0, -1)
 
-    def buffer(self) -> np.ndarray:
+    def _next_buffer(self) -> np.ndarray:
         """The buffer the next encoding goes to (the one not handed out last time)."""
         out = self._buffers[self._turn]
         self._turn ^= 1
@@ -76,15 +83,22 @@ class FeatureEncoder:
 
     def encode(self, obs: Observation) -> np.ndarray:
         """Packed active indices of every module (kernels.pack's format)."""
-        out = self.buffer()
-        objects = obs.objects
-        n = _encode(
-            *self.tables, objects.kind, objects.distance, objects.bearing, obs.rays,
-            float(obs.health), float(obs.armor), float(obs.shells), out,
-        )  # fmt: skip
+        out = self._next_buffer()
+        n = _encode(*self.tables, *_view(obs), out)
         if n == RAY_MISMATCH:
             features_of(self._modules, obs)  # raises the error naming the module
         return out[:n]
+
+    def encode_and_step(self, obs: Observation, *agent) -> tuple[np.ndarray, int]:
+        """`encode(obs)`, then kernels.choose_and_learn with it as s', in one compiled call.
+        agent: choose_and_learn's arguments but s2 (w, layout, s, action, q, ties, rewards,
+        returns, counters, step, flags, choose_flags, explore_action). Returns (s', the
+        answer: the choice, BAD_INDEX, or -k for k tied candidates)."""
+        out = self._next_buffer()
+        answer = encode_choose_learn(*self.tables, *_view(obs), out, *agent)
+        if answer == RAY_MISMATCH:
+            self.encode(obs)  # raises the error naming the module
+        return out, answer
 
 
 def _tables(modules: list[Module]):

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from qdcli.agent import arbitrators, kernels
-from qdcli.agent.encoder import RAY_MISMATCH, FeatureEncoder, encode_choose_learn
+from qdcli.agent.encoder import FeatureEncoder
 from qdcli.config import AgentConfig
 from qdcli.errors import QdError
 from qdcli.observation import Observation
@@ -311,17 +311,11 @@ class QDecompositionAgent:
                 flags, self._choose_flags, explore,
             )  # fmt: skip
         else:
-            obs, s2 = features, encoder.buffer()
-            objects = obs.objects
-            next_action = encode_choose_learn(
-                *encoder.tables, objects.kind, objects.distance, objects.bearing, obs.rays,
-                float(obs.health), float(obs.armor), float(obs.shells), s2,
-                w, layout, s, a, self._q, self._ties, r, self._returns, self._obey, self._lr,
-                flags, self._choose_flags, explore,
+            s2, next_action = encoder.encode_and_step(
+                features, w, layout, s, a, self._q, self._ties, r, self._returns, self._obey,
+                self._lr, flags, self._choose_flags, explore,
             )  # fmt: skip
         if next_action < 0:
-            if next_action == RAY_MISMATCH:
-                encoder.encode(obs)  # raises the error naming the module
             if next_action == kernels.BAD_INDEX:
                 self._checked(self._unpack(s2))  # raises the error naming the module
             next_action = self._ties.item(int(rng.integers(-next_action)))
