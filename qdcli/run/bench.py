@@ -156,6 +156,9 @@ def bench_stages(cfg: Config, map_name: str, steps: int, core: int) -> dict[str,
     return {name: round(statistics.median(t) / 1000, 2) for name, t in times.items()}
 
 
+_clock = time.perf_counter
+
+
 class _RecordingSession(GameSession):
     """A GameSession that remembers each episode's seed and actions, and times the span
     from the first episode start to the last step (engine start-up excluded)."""
@@ -179,9 +182,6 @@ class _RecordingSession(GameSession):
         obs = super().step(action)
         self.t_last = _clock()
         return obs
-
-
-_clock = time.perf_counter
 
 
 def bench_training(cfg: Config, map_name: str, steps: int, core: int) -> float:
