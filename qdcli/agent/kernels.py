@@ -2,10 +2,7 @@
 
 Why compiled: a learning step is ~5 tiny modules x ~6 actions; as numpy calls it is
 call overhead (take, sum, tolist per module), ~10 us of a ~30 us budget. One kernel
-call does all modules at once. Why numba: a plain PyPI wheel (no compiler at install,
-unlike Cython), kernels stay Python source next to the code they replace, and
-`cache=True` keeps the machine code on disk (__pycache__), so only the first process
-after an install or an edit pays the compile (see `qd bench`'s compile_s).
+call does all modules at once (numba: see qdcli/compiled.py).
 
 Layouts (all int64 / float64, C order):
 - weights: every module's w_j (n_actions, n_j) back to back in one flat float64 buffer;
@@ -19,10 +16,9 @@ order (`_sum`), modules add up in module order, ties compare exactly.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
-jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+from qdcli.compiled import jit
 
 # Kernel flags (one int, so that a step is one call).
 RECORD = 1  # count the obey statistics of the choice in s'

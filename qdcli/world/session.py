@@ -7,7 +7,6 @@ runner are tested without the engine.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from operator import itemgetter
 from pathlib import Path
@@ -26,19 +25,20 @@ from qdcli.observation import (
     visible_objects,
 )
 from qdcli.world import engine
+from qdcli.world.engine_state import NO_DEPTH, NO_ROWS, depth_rays, object_geometry
 
-# Order of state.game_variables; engine.create_game registers at least these.
+# The game variables we read, in observation.VARIABLES's order (engine.create_game
+# registers them).
 _VARS = ("HEALTH", "ARMOR", "AMMO3", "KILLCOUNT", "POSITION_X", "POSITION_Y", "ANGLE")
 _VARS += (engine.SHOTS_VARIABLE,)
 
 # docs/engine.md: the depth buffer holds perpendicular distance / 7.2 map units (uint8).
 DEPTH_UNITS_PER_VALUE = 7.2
 # uint8 depth value -> float32 map units, exactly `value.astype(float32) * 7.2`.
-_DEPTH_LUT = np.arange(256).astype(np.float32) * DEPTH_UNITS_PER_VALUE
+DEPTH_LUT = np.arange(256).astype(np.float32) * DEPTH_UNITS_PER_VALUE
 # Engine actor name -> Kind code as a plain int (cheaper to collect than the enum).
 _KIND_CODE = {name: int(kind) for name, kind in KIND_BY_ACTOR.items()}
 _kind_code = _KIND_CODE.get
-_hypot, _atan2, _degrees = math.hypot, math.atan2, math.degrees
 
 
 def episode_seed(run_seed: int, stream: str, index: int) -> int:
@@ -112,7 +112,6 @@ class GameSession:
         self._game: vzd.DoomGame | None = None
         self._start()
         self._step = 0
-        self._ray_flat: np.ndarray | None = None
 
     @classmethod
     def from_config(cls, cfg: Config, map_cfg: MapConfig, *, core: int | None = None):
@@ -150,8 +149,14 @@ class GameSession:
         missing = [v for v in _VARS if v not in names]
         if missing:
             raise QdError(f"engine session lacks game variables {missing}")
-        self._pick_vars = itemgetter(*(names.index(v) for v in _VARS))
-        self._ends_on_no_ammo = "no_ammo" in self.map.ends_on
+        self.var_index = np.array([names.index(v) for v in _VARS], np.int64)
+        self._pick_vars = itemgetter(*self.var_index.tolist())
+        self.ends_on_no_ammo = "no_ammo" in self.map.ends_on
+        self._screen_shape = (self._game.get_screen_height(), self._game.get_screen_width())
+        if self._rays:
+            self.ray_pixels = _ray_pixels(self._rays, *self._screen_shape)
+        else:
+            self.ray_pixels = np.zeros(0, np.int64)
 
     def restart(self) -> None:
         """After an engine crash: a fresh engine on the same map."""
@@ -194,13 +199,27 @@ class GameSession:
 
     def step(self, action: int) -> Observation:
         """Hold button `action` for `frameskip` tics and observe the result."""
-        g = self.game
-        try:
-            g.make_action(self._actions[action], self.frameskip)
+        self._act(action)
+        return self.observe()
+
+    def step_state(self, action: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """`step` for the compiled training step: the state as `read_state` gives it, or None
+        once the episode has ended (then `observe()` gives the terminal observation)."""
+        game = self._game
+        try:  # `_act` inline: a cold call less a step
+            game.make_action(self._actions[action], self.frameskip)
         except vzd.ViZDoomErrorException as err:
             raise EngineCrash(f"engine crashed on {self.map.name}: {err}") from None
         self._step += 1
-        return self.observe()
+        state = game.get_state()
+        return None if state is None else self.read_state(state)
+
+    def _act(self, action: int) -> None:
+        try:
+            self._game.make_action(self._actions[action], self.frameskip)
+        except vzd.ViZDoomErrorException as err:
+            raise EngineCrash(f"engine crashed on {self.map.name}: {err}") from None
+        self._step += 1
 
     def episode_tic(self) -> int:
         """Tics played in the current episode (the engine's episode time)."""
@@ -215,49 +234,51 @@ class GameSession:
     def observe(self) -> Observation:
         """The observation of the current engine state: what step() returns after its
         action (public for `qd bench`, which times it apart from the engine's step)."""
-        # One get_state (None once the episode has ended), one list of game variables, and
-        # no helper calls on the common path: this runs ~3000 times a second, right after
-        # the engine's step, where every Python call is a cold one (`qd bench`'s stages).
         state = self._game.get_state()
         if state is None:
             return self._terminal(self._end_reason())
-        health, armor, shells, kills, x, y, angle, shots = self._pick_vars(
-            state.game_variables.tolist()
-        )
+        variables, rows, depth = self.read_state(state)
+        health, armor, shells, kills, x, y, angle, shots = self._pick_vars(variables.tolist())
         shells = int(shells)
-        done = self._ends_on_no_ammo and shells <= 0
-        objects = _NO_OBJECTS
-        if self._labels:
-            # Per label: Python floats (a step sees ~4 labels, ~1.5 of them objects we know).
-            kinds = None
-            for label in state.labels:
-                kind = _kind_code(label.object_name)
-                if kind is None:  # the player's own weapon sprite, dead monsters, decor
-                    continue
-                if kinds is None:
-                    kinds, dists, bearings = [], [], []
-                dx = label.object_position_x - x
-                dy = label.object_position_y - y
-                kinds.append(kind)
-                dists.append(_hypot(dx, dy))
-                bearings.append((_degrees(_atan2(dy, dx)) - angle + 180.0) % 360.0 - 180.0)
-            if kinds is not None:
-                # Distances and bearings in one call: rows of one (2, n) float32 array.
-                distance, bearing = np.array((dists, bearings), np.float32)
-                objects = visible_objects(np.array(kinds, np.int8), distance, bearing)
+        done = self.ends_on_no_ammo and shells <= 0
+        objects = (
+            visible_objects(*object_geometry(rows, x, y, angle)) if rows.shape[0] else _NO_OBJECTS
+        )
         rays = _NO_RAYS
         if self._rays:
-            flat = self._ray_flat
             # uint8 depth: a table lookup gives the same float32 values in fewer calls.
             rays = (
-                _DEPTH_LUT.take(state.depth_buffer.take(flat))
-                if flat is not None
-                else self._sample_rays(state.depth_buffer)
+                depth_rays(depth, self.ray_pixels, DEPTH_LUT)
+                if depth.dtype == np.uint8
+                else depth.take(self.ray_pixels).astype(np.float32) * DEPTH_UNITS_PER_VALUE
             )
         return observation(
             self._step, health, armor, shells, int(kills), x, y, angle, int(shots),
             objects, rays, done, "no_ammo" if done else None,
         )  # fmt: skip
+
+    def depth_like(self) -> np.ndarray:
+        """A blank depth buffer of this session's shape and type."""
+        return np.zeros(self._screen_shape, np.uint8)
+
+    def read_state(self, state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(the game variables in engine order (`var_index` picks ours), label rows
+        (kind code, x, y) of the objects we know, the depth buffer or NO_DEPTH): what
+        engine_state's kernels read. No helper calls: this runs ~3000 times a second,
+        right after the engine's step, where every Python call is a cold one."""
+        rows = NO_ROWS
+        if self._labels:
+            known = None
+            for label in state.labels:
+                kind = _kind_code(label.object_name)
+                if kind is None:  # the player's own weapon sprite, dead monsters, decor
+                    continue
+                if known is None:
+                    known = []
+                known.append((kind, label.object_position_x, label.object_position_y))
+            if known is not None:
+                rows = np.array(known, np.float64)
+        return state.game_variables, rows, state.depth_buffer if self._rays else NO_DEPTH
 
     def _terminal(self, reason: str) -> Observation:
         g = self.game
@@ -288,20 +309,13 @@ class GameSession:
                 return reason
         return "timeout"
 
-    def _sample_rays(self, depth: np.ndarray) -> np.ndarray:
-        """The rays of a depth buffer; remembers their flat indices for `observe`'s
-        table lookup once the buffer turns out to be uint8 (the engine's depth format)."""
-        h, w = depth.shape
-        spec = self._rays
-        row = min(h - 1, int(spec.row * h))
-        # Ray i looks through the centre of the i-th of `rays` equal screen slices;
-        # as flat indices into the (h, w) buffer, so a step is one take.
-        cols = ((np.arange(spec.rays) + 0.5) * w / spec.rays).astype(np.intp)
-        flat = row * w + cols
-        if depth.dtype == np.uint8:
-            self._ray_flat = flat
-            return _DEPTH_LUT.take(depth.take(flat))
-        return depth.take(flat).astype(np.float32) * DEPTH_UNITS_PER_VALUE
+
+def _ray_pixels(spec: RaySpec, h: int, w: int) -> np.ndarray:
+    """Flat indices into an (h, w) depth buffer of the rays: ray i looks through the
+    centre of the i-th of `rays` equal slices of the screen row."""
+    row = min(h - 1, int(spec.row * h))
+    cols = ((np.arange(spec.rays) + 0.5) * w / spec.rays).astype(np.int64)
+    return row * w + cols
 
 
 _NO_OBJECTS = VisibleObjects.empty()

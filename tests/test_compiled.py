@@ -1,0 +1,62 @@
+"""The compiled float functions give CPython's results bit for bit (qdcli/compiled.py),
+and so does the label geometry built on them (world/engine_state.py)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from qdcli.compiled import hypot
+from qdcli.world.engine_state import depth_rays, object_geometry
+from qdcli.world.session import DEPTH_LUT
+
+
+def _python_hypot(x, y):
+    return np.array([math.hypot(a, b) for a, b in zip(x.tolist(), y.tolist(), strict=True)])
+
+
+@pytest.mark.parametrize("scale", [1.0, 3000.0, 1e-300, 1e300])
+def test_hypot_is_math_hypot_on_random_inputs(scale):
+    rng = np.random.default_rng(int(math.log10(scale) + 400))
+    x, y = rng.uniform(-scale, scale, (2, 200_000))
+    got = np.array([hypot(a, b) for a, b in zip(x[:2000].tolist(), y[:2000].tolist(), strict=True)])
+    assert np.array_equal(got, _python_hypot(x[:2000], y[:2000]))
+    # the bulk through the geometry kernel (distances are float32 there: compare before)
+    rows = np.stack([np.zeros_like(x), x, y], axis=1)
+    _, distance, _ = object_geometry(rows, 0.0, 0.0, 0.0)
+    with np.errstate(over="ignore"):  # 1e300 is inf as a float32, on both sides
+        assert np.array_equal(distance, _python_hypot(x, y).astype(np.float32))
+
+
+def test_hypot_special_values_are_math_hypots():
+    special = [0.0, -0.0, math.inf, -math.inf, math.nan, 5e-324, 2.2e-308, 1e308, 3.0, -4.0]
+    for x in special:
+        for y in special:
+            got, want = hypot(x, y), math.hypot(x, y)
+            assert got == want or (math.isnan(got) and math.isnan(want)), (x, y)
+
+
+def test_object_geometry_is_the_python_formula():
+    """Distance and bearing of a label as GameSession.observe computed them in Python."""
+    rng = np.random.default_rng(5)
+    n = 50_000
+    rows = np.stack([rng.integers(1, 7, n), *rng.uniform(-4000, 4000, (2, n))], axis=1)
+    rows[:, 1:] = np.round(rows[:, 1:] * 16) / 16  # map units in 1/16ths, as the engine's
+    x, y, angle = 123.5, -77.25, 271.40625
+    kind, distance, bearing = object_geometry(rows, x, y, angle)
+    want_d, want_b = [], []
+    for _, lx, ly in rows.tolist():
+        dx, dy = lx - x, ly - y
+        want_d.append(math.hypot(dx, dy))
+        want_b.append((math.degrees(math.atan2(dy, dx)) - angle + 180.0) % 360.0 - 180.0)
+    assert kind.dtype == np.int8 and np.array_equal(kind, rows[:, 0].astype(np.int8))
+    assert np.array_equal(distance, np.array(want_d, np.float32))
+    assert np.array_equal(bearing, np.array(want_b, np.float32))
+    assert bearing.min() >= -180.0 and bearing.max() < 180.0
+
+
+def test_depth_rays_are_the_table_lookup():
+    depth = np.random.default_rng(1).integers(0, 256, (120, 160)).astype(np.uint8)
+    pixels = np.array([9608, 9626, 0, 120 * 160 - 1], np.int64)
+    assert np.array_equal(depth_rays(depth, pixels, DEPTH_LUT), DEPTH_LUT[depth.ravel()[pixels]])
+    assert depth_rays(np.zeros((0, 0), np.uint8), np.zeros(0, np.int64), DEPTH_LUT).shape == (0,)
