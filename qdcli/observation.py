@@ -97,6 +97,15 @@ class Observation:
 
 END_REASONS = ("death", "timeout", "all_items", "all_enemies", "no_ammo")
 
+# The game variables as compiled code reads them: one float64 array in this order.
+VARIABLES = ("health", "armor", "shells", "kills", "x", "y", "angle", "shots")
+HEALTH, ARMOR, SHELLS, KILLS, X, Y, ANGLE, SHOTS = range(len(VARIABLES))
+
+
+def variables_of(obs: Observation) -> np.ndarray:
+    """An observation's game variables as float64 (VARIABLES order)."""
+    return np.array([getattr(obs, name) for name in VARIABLES], np.float64)
+
 _OBSERVATION_FIELDS = (
     "step", "health", "armor", "shells", "kills", "x", "y", "angle", "shots", "objects", "rays",
     "done", "end_reason",

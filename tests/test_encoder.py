@@ -12,7 +12,6 @@ from test_modules import FOV, MODULES
 from qdcli.agent import kernels
 from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modules import build_modules, features_of
-from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.config import MODULE_NAMES, load_config
 from qdcli.errors import QdError
 from qdcli.observation import Kind, Observation, VisibleObjects
@@ -109,48 +108,3 @@ def test_wrong_ray_count_names_the_module():
     obs = Observation(1, 50.0, 0.0, 20, 0, 0.0, 0.0, 0.0, rays=np.zeros(3, "f4"))
     with pytest.raises(QdError, match="module exploration: observation has 3 rays"):
         FeatureEncoder(modules).encode(obs)
-
-
-@pytest.mark.parametrize("arbitrator", ["q_decomposition", "modular_q", "top_q", "monolithic"])
-def test_agent_step_with_the_encoder_is_step_on_features_of(arbitrator):
-    """The training loop's fused call (step_packed with encoder=) plays and learns as
-    step() on the modules' own features: same actions, rng draws, obey counts, weights."""
-    modules = build_modules(THESIS.modules, MODULE_NAMES, THESIS.game.fov, True)
-    sizes = [m.n_features for m in modules]
-    bias = [m.layout.bias_index for m in modules]
-    agents = [
-        QDecompositionAgent(
-            MODULE_NAMES,
-            sizes,
-            6,
-            gamma=0.9,
-            bias_index=bias,
-            rng=np.random.default_rng(7),
-            arbitrator=arbitrator,
-        )
-        for _ in range(2)
-    ]
-    encoder = FeatureEncoder(modules)
-    rng = np.random.default_rng(3)
-    rays_n = THESIS.modules["exploration"].grid.rays
-
-    def random_obs():
-        return observation(
-            rng, n_objects=int(rng.integers(0, 5)), rays=random_rays(rng, rays_n),
-            health=50.0, armor=0.0, shells=20,
-        )  # fmt: skip
-
-    first = random_obs()
-    starts = [agent.begin_episode(features_of(modules, first), 0.2) for agent in agents]
-    assert starts[0] == starts[1]
-    for step in range(600):
-        obs = random_obs()
-        rewards = rng.normal(size=len(MODULE_NAMES))
-        eps = 0.0 if step % 3 == 0 else 0.3  # greedy steps tie often: all weights start equal
-        a0 = agents[0].step(rewards, features_of(modules, obs), alpha=0.1, epsilon=eps)
-        a1 = agents[1].step_packed(rewards, obs, alpha=0.1, epsilon=eps, encoder=encoder)
-        assert a0 == a1
-    for name in MODULE_NAMES:
-        assert np.array_equal(agents[0].weights[name], agents[1].weights[name])
-    assert agents[0].episode_obey_counts() == agents[1].episode_obey_counts()
-    assert agents[0]._rng.bit_generator.state == agents[1]._rng.bit_generator.state

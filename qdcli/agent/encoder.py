@@ -4,7 +4,8 @@
 for index: the same grids, ignore rules and bias (modules.py, features.py), written
 straight into the agent kernels' packed format. Why: in the training loop, right after
 the engine's step has evicted our caches, the Python version (a few bisects, a set and
-an array per module, then the packing) costs ~15 µs a step; this is one call.
+an array per module, then the packing) costs ~15 µs a step; this is one call, and the
+compiled training step (compiled_step.py) calls `_encode` itself.
 
 The modules' binning rules, as flat tables (`_tables`):
 - object grid: an object is dropped unless its kind is seen under the ignore rules that
@@ -21,8 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from qdcli.agent.kernels import choose_and_learn, jit
 from qdcli.agent.modules import Module, features_of
+from qdcli.compiled import jit
 from qdcli.observation import Kind, Observation
 
 # spec columns, one row per module
@@ -32,7 +33,7 @@ _RULE_VARIABLES = ("health", "armor", "shells")
 _MAX_RULES = 8  # modules.py allows at most 8 ignore rules
 
 # _encode's answer when the rays are not what a distance module asks for (below every
-# answer of choose_and_learn, so that encode_choose_learn can pass it on).
+# answer of kernels.choose_and_learn, so that a compiled step can pass it on).
 RAY_MISMATCH = -(1 << 40)
 
 
@@ -61,19 +62,10 @@ class FeatureEncoder:
         self._warm_up()
 
     def _warm_up(self) -> None:
-        """Compile both kernels (or load them from the on-disk cache) now, not in the first
-        training step: on an empty view and a one-action agent of these modules' sizes."""
-        view = _view(Observation(0, 0.0, 0.0, 0, 0, 0.0, 0.0, 0.0))
-        out = self._buffers[1]
-        _encode(*self.tables, *view, out)
-        m = len(self._modules)
-        sizes = [mod.n_features for mod in self._modules]
-        layout = np.array([np.cumsum([0, *sizes[:-1]]), sizes, [-1] * m], np.int64)
-        agent = (  # w, layout, s, action, q, ties, rewards, returns, counters, step
-            np.zeros(sum(sizes)), layout, out, 0, np.zeros((m + 1, 1)), np.zeros(1, np.int64),
-            np.zeros(m), np.zeros(m), np.zeros((2, m), np.int64), np.zeros(3),
-        )  # fmt: skip
-        encode_choose_learn(*self.tables, *view, out, *agent, 0, 0, -1)
+        """Compile the kernel (or load it from the on-disk cache) now, not in the first
+        training step."""
+        empty = Observation(0, 0.0, 0.0, 0, 0, 0.0, 0.0, 0.0)
+        _encode(*self.tables, *_view(empty), self._buffers[1])
 
     def _next_buffer(self) -> np.ndarray:
         """The buffer the next encoding goes to (the one not handed out last time)."""
@@ -88,17 +80,6 @@ class FeatureEncoder:
         if n == RAY_MISMATCH:
             features_of(self._modules, obs)  # raises the error naming the module
         return out[:n]
-
-    def encode_and_step(self, obs: Observation, *agent) -> tuple[np.ndarray, int]:
-        """`encode(obs)`, then kernels.choose_and_learn with it as s', in one compiled call.
-        agent: choose_and_learn's arguments but s2 (w, layout, s, action, q, ties, rewards,
-        returns, counters, step, flags, choose_flags, explore_action). Returns (s', the
-        answer: the choice, BAD_INDEX, or -k for k tied candidates)."""
-        out = self._next_buffer()
-        answer = encode_choose_learn(*self.tables, *_view(obs), out, *agent)
-        if answer == RAY_MISMATCH:
-            self.encode(obs)  # raises the error naming the module
-        return out, answer
 
 
 def _tables(modules: list[Module]):
@@ -221,17 +202,3 @@ def _insert_sorted(out, lo, end, cell):
         out[i] = out[i - 1]
     out[k] = cell
     return end + 1
-
-
-@jit
-def encode_choose_learn(spec, edges, max_r, rules, seen, kind, distance, bearing, rays, health,
-                        armor, shells, out, w, layout, s, action, q, ties, rewards, returns,
-                        counters, step, flags, choose_flags, explore_action):  # fmt: skip
-    """`_encode` into out, then kernels.choose_and_learn with out as s': one call for the
-    training step. Returns choose_and_learn's answer, or RAY_MISMATCH."""
-    n = _encode(spec, edges, max_r, rules, seen, kind, distance, bearing, rays, health, armor,
-                shells, out)  # fmt: skip
-    if n == RAY_MISMATCH:
-        return RAY_MISMATCH
-    return choose_and_learn(w, layout, s, action, out, q, ties, rewards, returns, counters, step,
-                            flags, choose_flags, explore_action)  # fmt: skip

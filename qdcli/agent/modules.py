@@ -1,17 +1,15 @@
 """The five modules (thesis 5.2, 5.3, Table 1): what each sees and what rewards it.
 
 `step_events` turns two consecutive observations into what happened in the step
-(pickups, kills, shots), from game-variable deltas only; it runs once per step and its
-result is shared by every module. A `Module` maps an observation to its active
-feature indices (qdcli.features) and a step to its reward.
-
-Per-step work is a few numpy operations on ~10 objects plus plain-Python arithmetic on
-scalars; everything that depends only on the config is precomputed in `Module.__init__`.
+(pickups, kills, shots), from game-variable deltas only; its result is shared by every
+module. A `Module` maps an observation to its active feature indices (qdcli.features)
+and a step to its reward. Both rules are compiled (step_rules.py), so that the compiled
+training step computes them exactly as these do; everything that depends only on the
+config is precomputed in `Module.__init__`.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,15 +20,10 @@ from qdcli.agent.features import (
     ObjectGridBinner,
     feature_layout,
 )
+from qdcli.agent.step_rules import REWARD_COLUMNS, count_events, module_reward
 from qdcli.config import DistanceGrid, ModuleConfig, ObjectGrid
 from qdcli.errors import QdError
 from qdcli.observation import KIND_BY_CONFIG_NAME, Kind, Observation
-
-# Stock Doom amounts (docs/engine.md). Shells cap at 50 for a player without a backpack.
-SHELL_CAP = 50
-SHELL_AMOUNT = 4
-SHELLBOX_AMOUNT = 20
-MEDIKIT_AMOUNT = 25
 
 # Which StepEvents counter rewards a module that sees a kind.
 _PICKUP_COUNTER_BY_KIND = {
@@ -87,37 +80,12 @@ def step_events(prev: Observation, obs: Observation, action: int, attack_action:
     death may carry the engine's reset or partial game variables, and a fall in health
     or shells there is not a shot or a pickup.
     """
-    kills = obs.kills - prev.kills
-    kills = kills if kills > 0 else 0
-    if obs.health <= 0 or obs.end_reason == "death":
-        return StepEvents(kills=kills) if kills else _NO_EVENTS
-
-    health_gain = obs.health - prev.health
-    pickups_health = math.ceil(health_gain / MEDIKIT_AMOUNT) if health_gain > 0 else 0
-    pickups_armor = 1 if obs.armor > prev.armor else 0
-
-    shots = obs.shots - prev.shots
-    shots = shots if shots > 0 else 0
-    shell_gain = obs.shells - prev.shells + shots
-    pickups_ammo = 0
-    if shell_gain > 0:
-        if obs.shells >= SHELL_CAP:
-            pickups_ammo = 1  # capped: the nominal amount is lost
-        else:
-            # Round up to whole 4-shell units: absorbs a drain of up to 3 in the step.
-            units = -(-shell_gain // SHELL_AMOUNT)
-            boxes, shells = divmod(units, SHELLBOX_AMOUNT // SHELL_AMOUNT)
-            pickups_ammo = boxes + shells
-
-    if not (pickups_health or pickups_ammo or pickups_armor or kills or shots):
-        return _NO_EVENTS
-    return StepEvents(
-        pickups_health=pickups_health,
-        pickups_ammo=pickups_ammo,
-        pickups_armor=pickups_armor,
-        kills=kills,
-        shots=shots,
-    )
+    counts = count_events(
+        float(prev.health), float(prev.armor), int(prev.shells), int(prev.kills),
+        int(prev.shots), float(obs.health), float(obs.armor), int(obs.shells), int(obs.kills),
+        int(obs.shots), obs.end_reason == "death",
+    )  # fmt: skip
+    return StepEvents(*counts) if any(counts) else _NO_EVENTS
 
 
 def _kinds(names: tuple[str, ...], where: str) -> tuple[Kind, ...]:
@@ -183,27 +151,25 @@ class Module:
         self._nothing.flags.writeable = False
 
         reward = cfg.reward
-        counters = {_PICKUP_COUNTER_BY_KIND[k] for k in self.kinds if k in _PICKUP_COUNTER_BY_KIND}
-        self._pickup_counters = tuple(sorted(counters))
-        self._pickup = float(reward.pickup)
-        self._kill = float(reward.kill)
-        self._shot = float(reward.shot)
-        self._living = float(reward.living)
-        self._circle_radius = float(reward.circle_radius)
-        self._circle_scale = float(reward.circle_scale)
-        if self._circle_radius > 0 and self._circle_scale <= 0:
+        if reward.circle_radius > 0 and reward.circle_scale <= 0:
             raise QdError(f"{where}.reward.circle_scale must be > 0, got {reward.circle_scale}")
-        self._bump_threshold = float(reward.bump_threshold)
+        counts = {_PICKUP_COUNTER_BY_KIND[k] for k in self.kinds if k in _PICKUP_COUNTER_BY_KIND}
+        # The reward rule as step_rules reads it (REWARD_COLUMNS).
+        self.reward_row = np.array(
+            [
+                reward.pickup, reward.kill, reward.shot, reward.living, reward.circle_radius,
+                reward.circle_scale, reward.bump_penalty, "pickups_health" in counts,
+                "pickups_ammo" in counts, "pickups_armor" in counts,
+            ],
+            np.float64,
+        )  # fmt: skip
+        assert self.reward_row.shape == (len(REWARD_COLUMNS),)
+        self.bump_threshold = float(reward.bump_threshold)
         # Rays are float32, and numpy compares a float32 with a Python float in float32:
         # the threshold as the float32 it becomes there (exact as a Python float).
-        self._bump_threshold32 = float(np.float32(self._bump_threshold))
-        self._bump_penalty = float(reward.bump_penalty)
-        self._centre: tuple[float, float] | None = None
+        self.bump_threshold32 = float(np.float32(self.bump_threshold))
+        self.circle = np.zeros(3)  # the displacement circle: centre x, y, set (step_rules)
         self.exploration_progress = 0.0
-        # A module without circle or bump terms earns exactly this on a step where
-        # nothing happened (the same float operations as reward()'s general path).
-        idle = not self._circle_radius > 0 and not self._bump_penalty
-        self._idle_reward = (0.0 + 0.0) - self._living if idle else None
 
     def _ignore_tables(
         self, cfg: ModuleConfig, where: str
@@ -265,7 +231,7 @@ class Module:
 
     def reset(self, obs: Observation) -> None:
         """Episode start: the displacement circle is centred on the player."""
-        self._centre = (float(obs.x), float(obs.y))
+        self.circle[:] = (obs.x, obs.y, 1.0)
         self.exploration_progress = 0.0
 
     def features(self, obs: Observation) -> np.ndarray:
@@ -317,52 +283,20 @@ class Module:
         `exploration_progress` = the reward without the living penalty, and without the
         pickup, kill and shot terms (the navigation map's per-step score).
         """
-        if self._idle_reward is not None and events is _NO_EVENTS:
-            self.exploration_progress = 0.0
-            return self._idle_reward
-        total = 0.0
-        if events is not _NO_EVENTS:  # most steps nothing happened: every term is 0
-            if self._pickup_counters:
-                pickups = 0
-                for counter in self._pickup_counters:
-                    pickups += getattr(events, counter)
-                total += self._pickup * pickups
-            if self._kill:
-                total += self._kill * events.kills
-            if self._shot:
-                total -= self._shot * events.shots
-
-        progress = 0.0
-        if self._circle_radius > 0:
-            if self._centre is None:  # no reset(): start the circle where the step starts
-                self._centre = (float(prev.x), float(prev.y))
-            cx, cy = self._centre
-            d_old = math.hypot(prev.x - cx, prev.y - cy)
-            d_new = math.hypot(obs.x - cx, obs.y - cy)
-            progress = (d_new - d_old) / self._circle_scale
-            if d_new > self._circle_radius:
-                self._centre = (float(obs.x), float(obs.y))
-        if self._bump_penalty and not obs.done:
-            rays = obs.rays
-            if rays.shape[0]:
-                # min over Python floats: ~9 rays, cheaper than a numpy reduction.
-                if rays.dtype is _FLOAT32:
-                    values = rays.tolist()
-                    # numpy's min is NaN if any ray is (then no bump); Python's may not be.
-                    bumped = min(values) < self._bump_threshold32 and not any(
-                        v != v for v in values
-                    )
-                else:
-                    bumped = rays.min() < self._bump_threshold
-                if bumped:
-                    progress -= self._bump_penalty
-        self.exploration_progress = progress
-        return total + progress - self._living
+        rays = obs.rays
+        threshold = self.bump_threshold32 if rays.dtype == np.float32 else self.bump_threshold
+        reward, self.exploration_progress = module_reward(
+            self.reward_row, self.circle, events.pickups_health, events.pickups_ammo,
+            events.pickups_armor, events.kills, events.shots, float(prev.x), float(prev.y),
+            float(obs.x), float(obs.y), rays, bool(obs.done), threshold,
+        )  # fmt: skip
+        return reward
 
     @property
     def circle_centre(self) -> tuple[float, float] | None:
         """The displacement-circle centre (map units), None before the first step."""
-        return self._centre
+        x, y, is_set = self.circle.tolist()
+        return (x, y) if is_set else None
 
 
 def features_of(modules: list[Module], obs: Observation) -> list[np.ndarray]:
@@ -376,26 +310,6 @@ def features_of(modules: list[Module], obs: Observation) -> list[np.ndarray]:
         m._object_features(*lists, obs) if m._is_object else m._ray_features(obs.rays)
         for m in modules
     ]
-
-
-class StepRewards:
-    """`[m.reward(prev, obs, events) for m in modules]`, calling on a step where nothing
-    happened only the modules whose reward then still varies (a displacement circle or a
-    bump penalty): the others earn their constant idle reward, and their
-    `exploration_progress` stays 0.0. The training loop's per-step call."""
-
-    def __init__(self, modules: list[Module]) -> None:
-        self._modules = modules
-        self._idle = [m._idle_reward for m in modules]
-        self._varying = [(j, m.reward) for j, m in enumerate(modules) if m._idle_reward is None]
-
-    def __call__(self, prev: Observation, obs: Observation, events: StepEvents) -> list[float]:
-        if events is not _NO_EVENTS:
-            return [m.reward(prev, obs, events) for m in self._modules]
-        rewards = self._idle.copy()
-        for j, reward in self._varying:
-            rewards[j] = reward(prev, obs, events)
-        return rewards
 
 
 def build_modules(

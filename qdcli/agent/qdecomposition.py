@@ -34,17 +34,32 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from qdcli.agent import arbitrators, kernels
-from qdcli.agent.encoder import FeatureEncoder
 from qdcli.config import AgentConfig
 from qdcli.errors import QdError
-from qdcli.observation import Observation
 
 Features = Sequence[np.ndarray]  # one int array of active indices per module
+
+
+class KernelArrays(NamedTuple):
+    """An agent as compiled code sees it (QDecompositionAgent.kernel_arrays)."""
+
+    rng: np.random.Generator
+    w: np.ndarray  # every module's weights, flat (kernels.py's layout)
+    layout: np.ndarray
+    q: np.ndarray  # scratch: Q_j(s, ·) and their sum
+    ties: np.ndarray  # scratch: greedy candidates
+    returns: np.ndarray  # the episode's rewards summed per module
+    counters: np.ndarray  # the episode's obey statistics
+    lr: np.ndarray  # gamma, alpha, normalize
+    step_flags: int  # kernels flags of a learning step
+    end_flags: int  # ... of the terminal update
+    choose_flags: int  # the arbitrator's acting rule
+    n_actions: int
 
 
 def normalise_bias_index(index: int | None, n_features: int, where: str) -> int | None:
@@ -279,17 +294,15 @@ class QDecompositionAgent:
     def step_packed(
         self,
         rewards: np.ndarray,
-        features: np.ndarray | Observation,
+        features: np.ndarray,
         *,
         alpha: float,
         epsilon: float,
         learn: bool = True,
-        encoder: FeatureEncoder | None = None,
     ) -> int:
-        """`step` with s' already packed (kernels.pack's format), or with `encoder`, s' as
-        the Observation whose features the encoder packs in the same compiled call (the
-        training loop's per-step verb: one call, two when greedy actions tie). The agent
-        keeps the packed array as s: leave it unchanged until the next step."""
+        """`step` with s' already packed (kernels.pack's format): one compiled call, two
+        when greedy actions tie. The agent keeps the packed array as s: leave it
+        unchanged until the next step."""
         if self._features is None:
             raise RuntimeError("step() before begin_episode()")
         r = np.asarray(rewards, dtype=np.float64)  # `_rewards` inline: a call per step less
@@ -303,18 +316,11 @@ class QDecompositionAgent:
             explore = int(rng.integers(self._n_actions))
         self._lr[1] = alpha
         flags = self._record_flag | self._learn_flags if learn else self._record_flag
-        w, layout, s, a = self._w_flat, self._layout, self._features, self._action
-        if encoder is None:
-            s2 = features
-            next_action = kernels.choose_and_learn(
-                w, layout, s, a, s2, self._q, self._ties, r, self._returns, self._obey, self._lr,
-                flags, self._choose_flags, explore,
-            )  # fmt: skip
-        else:
-            s2, next_action = encoder.encode_and_step(
-                features, w, layout, s, a, self._q, self._ties, r, self._returns, self._obey,
-                self._lr, flags, self._choose_flags, explore,
-            )  # fmt: skip
+        w, layout, s, a, s2 = self._w_flat, self._layout, self._features, self._action, features
+        next_action = kernels.choose_and_learn(
+            w, layout, s, a, s2, self._q, self._ties, r, self._returns, self._obey, self._lr,
+            flags, self._choose_flags, explore,
+        )  # fmt: skip
         if next_action < 0:
             if next_action == kernels.BAD_INDEX:
                 self._checked(self._unpack(s2))  # raises the error naming the module
@@ -344,6 +350,21 @@ class QDecompositionAgent:
             )  # fmt: skip
         self._features = None
         self._action = None
+
+    def kernel_arrays(self) -> KernelArrays:
+        """What a compiled step (compiled_step.py) reads and writes of this agent: its
+        own arrays and generator, not copies."""
+        return KernelArrays(
+            self._rng, self._w_flat, self._layout, self._q, self._ties, self._returns,
+            self._obey, self._lr, self._record_flag | self._learn_flags,
+            self._learn_flags | kernels.TERMINAL, self._choose_flags, self._n_actions,
+        )  # fmt: skip
+
+    def continue_from(self, features: np.ndarray | None, action: int | None) -> None:
+        """After compiled steps: the episode stands at s = features (packed, copied) and
+        its action, or with None it has ended (as after end_episode)."""
+        self._features = None if features is None else features.copy()
+        self._action = None if action is None else int(action)
 
     def act(
         self, features: Features, epsilon: float, *, rng: np.random.Generator | None = None

@@ -1,10 +1,11 @@
 """`qd bench`: what the learning loop costs on top of the engine, measured side by side.
 
 (a) a bare engine loop: random actions, frameskip, the same buffers and pinning;
-(b) the game session plus all five modules' features and rewards (random actions);
-(s) where a training step's time goes: the same per-step calls as the training loop
-    (engine, observation, step events, rewards, features, the agent's choose + update),
-    each timed apart (median microseconds per step);
+(b) the game session plus all five modules' rewards and features in the compiled step
+    (a frozen agent acting at random);
+(s) where a training step's time goes: the training loop's per-step calls (the engine's
+    step and state, reading the state into arrays, the compiled step), each timed apart
+    (median microseconds per step);
 (c) the full training loop (agent choosing and learning, episode logging), compared with
     a bare engine loop replaying exactly the episodes and actions (c) played. The engine's
     cost per step depends on what is on screen, and a learning agent does not play like
@@ -29,9 +30,10 @@ import numpy as np
 
 from qdcli.agent.build import build_agent
 from qdcli.agent.encoder import FeatureEncoder
-from qdcli.agent.modules import StepRewards, build_modules, features_of, step_events
+from qdcli.agent.modules import build_modules, features_of
 from qdcli.config import MODULE_NAMES, Config
 from qdcli.errors import QdError
+from qdcli.run.train_step import CompiledSteps, engine_step
 from qdcli.world import engine
 from qdcli.world.session import GameSession, resolve_wad
 
@@ -72,36 +74,39 @@ def bench_engine(cfg: Config, map_name: str, steps: int, core: int) -> float:
 
 
 def bench_session(cfg: Config, map_name: str, steps: int, core: int) -> tuple[float, float]:
-    """(steps/s, median µs per step of features + rewards of all five modules)."""
+    """(steps/s, median µs per step of the compiled step) of the game session with all
+    five modules' rewards and features, acting at random (a frozen agent with ε = 1)."""
     modules = build_modules(cfg.modules, MODULE_NAMES, cfg.game.fov, False)
-    attack = cfg.game.actions.index("ATTACK")
+    agent = build_agent(cfg, modules, np.random.default_rng(0))
     rng = np.random.default_rng(0)
-    n = len(cfg.game.actions)
     costs = []
     with GameSession.from_config(cfg, cfg.maps[map_name], core=core) as s:
-        obs = s.new_episode(1)
-        for m in modules:
-            m.reset(obs)
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            a = int(rng.integers(n))
-            obs2 = s.step(a)
-            c0 = time.perf_counter_ns()
-            ev = step_events(obs, obs2, a, attack)
+        compiled = CompiledSteps(s, modules, agent, FeatureEncoder(modules), learn=False, rng=rng)
+        arrays, step_state, clock = compiled.arrays, s.step_state, time.perf_counter_ns
+        t0, seed = time.perf_counter(), 1
+        while len(costs) < steps:
+            obs = s.new_episode(seed)
+            seed += 1
             for m in modules:
-                m.reward(obs, obs2, ev)
-                m.features(obs2)
-            costs.append(time.perf_counter_ns() - c0)
-            obs = obs2
-            if obs.done:
-                obs = s.new_episode(int(rng.integers(1 << 30)))
-                for m in modules:
-                    m.reset(obs)
+                m.reset(obs)
+            a = int(rng.integers(len(cfg.game.actions)))
+            compiled.start(obs, a)
+            while len(costs) < steps:
+                state = step_state(a)
+                if state is None:
+                    break
+                c0 = clock()
+                a = engine_step(arrays, *state, 0.0, 1.0)
+                costs.append(clock() - c0)
+                if a < 0:
+                    break
         dt = time.perf_counter() - t0
     return steps / dt, statistics.median(costs) / 1000
 
 
-STAGES = ("engine", "observe", "events", "rewards", "features", "agent")
+# A training step's stages: the engine's step and state (what the bare loop does too),
+# reading the state into arrays (GameSession.step_state's Python part), the compiled step.
+STAGES = ("engine", "read", "step")
 
 
 def bench_stages(cfg: Config, map_name: str, steps: int, core: int) -> dict[str, float]:
@@ -112,47 +117,40 @@ def bench_stages(cfg: Config, map_name: str, steps: int, core: int) -> dict[str,
     phase = method_phases(cfg, "train")[0]
     modules = build_modules(cfg.modules, phase.modules, cfg.game.fov, phase.bias)
     agent = build_agent(cfg, modules, np.random.default_rng(0))
-    encoder, module_rewards = FeatureEncoder(modules), StepRewards(modules)
+    encoder = FeatureEncoder(modules)
     alpha, epsilon = phase.alpha.start, phase.epsilon.start
-    attack = cfg.game.actions.index("ATTACK")
     n = len(cfg.game.actions)
     onehot = [[i == a for i in range(n)] for a in range(n)]
     clock = time.perf_counter_ns
     times: dict[str, list[int]] = {name: [] for name in STAGES}
-    engine_t, observe_t, events_t = times["engine"], times["observe"], times["events"]
-    rewards_t, features_t, agent_t = times["rewards"], times["features"], times["agent"]
+    engine_t, read_t, step_t = times["engine"], times["read"], times["step"]
     with GameSession.from_config(cfg, cfg.maps[map_name], core=core) as s:
-        game, episode = s.game, 0
+        game, seed, compiled = s.game, 0, CompiledSteps(s, modules, agent, encoder)
         while len(engine_t) < steps:
-            obs = s.new_episode(episode)
-            episode += 1
+            obs = s.new_episode(seed)
+            seed += 1
             for m in modules:
                 m.reset(obs)
             a = agent.begin_episode(features_of(modules, obs), epsilon)
-            while not obs.done and len(engine_t) < steps:
+            compiled.start(obs, a)
+            while len(engine_t) < steps:
                 t0 = clock()
                 game.make_action(onehot[a], cfg.game.frameskip)
+                state = game.get_state()
                 t1 = clock()
-                obs2 = s.observe()
+                if state is None:
+                    compiled.end(s.observe(), alpha)
+                    break
+                arrays = s.read_state(state)
                 t2 = clock()
-                ev = step_events(obs, obs2, a, attack)
+                a = engine_step(compiled.arrays, *arrays, alpha, epsilon)
                 t3 = clock()
-                rewards = module_rewards(obs, obs2, ev)
-                t4 = clock()
-                feats = encoder.encode(obs2)  # the loop encodes inside the agent's call;
-                t5 = clock()  # apart here, to show both
-                if obs2.done:
-                    agent.end_episode(rewards, alpha=alpha)
-                else:
-                    a = agent.step_packed(rewards, feats, alpha=alpha, epsilon=epsilon)
-                t6 = clock()
                 engine_t.append(t1 - t0)
-                observe_t.append(t2 - t1)
-                events_t.append(t3 - t2)
-                rewards_t.append(t4 - t3)
-                features_t.append(t5 - t4)
-                agent_t.append(t6 - t5)
-                obs = obs2
+                read_t.append(t2 - t1)
+                step_t.append(t3 - t2)
+                if a < 0:
+                    break
+            compiled.close(ended=True)
     return {name: round(statistics.median(t) / 1000, 2) for name, t in times.items()}
 
 
@@ -182,6 +180,12 @@ class _RecordingSession(GameSession):
         obs = super().step(action)
         self.t_last = _clock()
         return obs
+
+    def step_state(self, action: int):
+        self._record(action)
+        state = super().step_state(action)
+        self.t_last = _clock()
+        return state
 
 
 def bench_training(cfg: Config, map_name: str, steps: int, core: int) -> float:

@@ -13,10 +13,11 @@ from pathlib import Path
 import numpy as np
 
 from qdcli.agent.encoder import FeatureEncoder
-from qdcli.agent.modules import Module, StepEvents, StepRewards, features_of, step_events
+from qdcli.agent.modules import Module, StepEvents, features_of, step_events
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.config import MapConfig
 from qdcli.run.trace import TraceRow, default_trace_path, write_trace
+from qdcli.run.train_step import CompiledSteps, engine_step
 from qdcli.world.session import GameSession, resolve_wad
 
 TICRATE = 35  # engine tics per second
@@ -32,6 +33,12 @@ class EpisodeTally:
     kills: int = 0
     shots: int = 0
     exploration: float = 0.0  # the exploration reward without the living penalty
+
+    @classmethod
+    def of(cls, totals: dict[str, float]) -> EpisodeTally:
+        """From CompiledSteps.tally(): the counts as ints, as `add` keeps them."""
+        counts = {k: int(v) for k, v in totals.items() if k != "exploration"}
+        return cls(**counts, exploration=totals["exploration"])
 
     def add(self, ev: StepEvents, explorer: Module | None) -> None:
         self.health += ev.pickups_health
@@ -68,22 +75,65 @@ def play_episode(
     epsilon: float,
     rng: np.random.Generator,
     record: Path | None = None,
-    encoder: FeatureEncoder | None = None,
+    steps: CompiledSteps | None = None,
 ) -> dict:
     """One frozen-weights episode; returns the evaluation columns of its log row.
 
     record: a `.lmp` path: the engine records a demo there and a step trace is written
     beside it (`<stem>.trace.csv`, see `write_trace`) for `qd replay`'s overlay.
-    encoder: the modules' FeatureEncoder, to reuse one across episodes.
+    steps: this session's frozen CompiledSteps of agent drawing from rng, to reuse one
+    across episodes.
     """
     t0 = time.perf_counter()
     obs = session.new_episode(seed, record=record)
     for m in modules:
         m.reset(obs)
+    if steps is None:
+        steps = CompiledSteps(session, modules, agent, FeatureEncoder(modules), learn=False,
+                              rng=rng)  # fmt: skip
+    if record is None:
+        n, tally, end_reason = _play_compiled(session, agent, steps, obs, epsilon, rng)
+    else:
+        n, tally, end_reason = _play_traced(session, modules, agent, steps.encoder, obs, attack,
+                                            seed, epsilon, rng, record)  # fmt: skip
+    return {
+        "map": session.map.name,
+        "score": tally.score(session.map, n * session.frameskip),
+        "kills": tally.kills,
+        "steps": n,
+        "end_reason": end_reason,
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def _play_compiled(session, agent, compiled, obs, epsilon, rng):
+    """(steps, tally, end reason) of a frozen episode in compiled steps (train_step.py)."""
+    if obs.done:
+        return 0, EpisodeTally(), obs.end_reason
+    a = agent.act_packed(compiled.encoder.encode(obs), epsilon, rng=rng)
+    compiled.start(obs, a)
+    step_state, arrays, steps = session.step_state, compiled.arrays, 0
+    while True:
+        state = step_state(a)
+        steps += 1
+        if state is None:
+            obs = session.observe()
+            compiled.end(obs, 0.0)
+            end_reason = obs.end_reason
+            break
+        a = engine_step(arrays, *state, 0.0, epsilon)
+        if a < 0:
+            compiled.check(a)
+            end_reason = "no_ammo"  # END: the only answer check lets through
+            break
+    compiled.close(ended=True)
+    return steps, EpisodeTally.of(compiled.tally()), end_reason
+
+
+def _play_traced(session, modules, agent, encoder, obs, attack, seed, epsilon, rng, record):
+    """`_play_compiled` in Python steps, writing a step trace beside the demo."""
     tally = EpisodeTally()
     explorer = explorer_module(modules)
-    encoder = encoder or FeatureEncoder(modules)
-    module_rewards = StepRewards(modules)
     trace: list[TraceRow] = []
     actions = session.game_cfg.actions
     steps = 0
@@ -91,31 +141,23 @@ def play_episode(
         a = agent.act_packed(encoder.encode(obs), epsilon, rng=rng)
         obs2 = session.step(a)
         ev = step_events(obs, obs2, a, attack)
-        module_rewards(obs, obs2, ev)  # keeps module state (the exploration circle) current
+        for m in modules:
+            m.reward(obs, obs2, ev)  # keeps module state (the exploration circle) current
         tally.add(ev, explorer)
-        if record is not None:
-            top = _top_module(agent, features_of(modules, obs), a)
-            score = tally.score(session.map, (steps + 1) * session.frameskip)
-            trace.append(TraceRow(steps, session.episode_tic(), a, actions[a], top, score))
+        top = _top_module(agent, features_of(modules, obs), a)
+        score = tally.score(session.map, (steps + 1) * session.frameskip)
+        trace.append(TraceRow(steps, session.episode_tic(), a, actions[a], top, score))
         obs = obs2
         steps += 1
-    if record is not None:
-        meta = {
-            "map": session.map.name,
-            "wad": resolve_wad(session.map),
-            "lump": session.map.lump,
-            "frameskip": session.frameskip,
-            "seed": seed,
-        }
-        write_trace(default_trace_path(record), meta, trace)
-    return {
+    meta = {
         "map": session.map.name,
-        "score": tally.score(session.map, steps * session.frameskip),
-        "kills": tally.kills,
-        "steps": steps,
-        "end_reason": obs.end_reason,
-        "wall_s": time.perf_counter() - t0,
+        "wad": resolve_wad(session.map),
+        "lump": session.map.lump,
+        "frameskip": session.frameskip,
+        "seed": seed,
     }
+    write_trace(default_trace_path(record), meta, trace)
+    return steps, tally, obs.end_reason
 
 
 def _top_module(agent: QDecompositionAgent, features, action: int) -> str:

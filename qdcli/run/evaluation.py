@@ -22,6 +22,7 @@ from qdcli.run.episode import play_episode
 from qdcli.run.logs import EVALS, log_path, write_log
 from qdcli.run.progress import Progress, ProgressFn
 from qdcli.run.tasks import EvalTask
+from qdcli.run.train_step import CompiledSteps
 from qdcli.world.session import GameSession, episode_seed
 
 SessionFactory = Callable[..., GameSession]  # GameSession.from_config's signature
@@ -67,13 +68,17 @@ def evaluate_agent(
     """
     rows = []
     encoder = FeatureEncoder(modules)
+    steps: CompiledSteps | None = None  # frozen, drawing from rng: one per session
     for i in range(episodes):
+        game = session()
+        if steps is None or steps.session is not game:
+            steps = CompiledSteps(game, modules, agent, encoder, learn=False, rng=rng)
         record = None
         if record_dir is not None:
             record_dir.mkdir(parents=True, exist_ok=True)
             record = record_dir / f"seed{point.seed}-ep{i}.lmp"
         result = play_episode(
-            session(),
+            game,
             modules,
             agent,
             attack,
@@ -81,7 +86,7 @@ def evaluate_agent(
             epsilon=epsilon,
             rng=rng,
             record=record,
-            encoder=encoder,
+            steps=steps,
         )
         rows.append(
             {

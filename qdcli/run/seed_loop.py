@@ -19,15 +19,9 @@ import numpy as np
 
 from qdcli.agent import schedules
 from qdcli.agent.build import build_agent
+from qdcli.agent.compiled_step import END
 from qdcli.agent.encoder import FeatureEncoder
-from qdcli.agent.modules import (
-    NO_EVENTS,
-    Module,
-    StepRewards,
-    build_modules,
-    features_of,
-    step_events,
-)
+from qdcli.agent.modules import Module, build_modules, features_of
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.agent.weights import (
     ModuleWeights,
@@ -40,7 +34,7 @@ from qdcli.agent.weights import save_weights as write_weights_file
 from qdcli.config import MODULE_NAMES
 from qdcli.errors import EngineCrash, QdError
 from qdcli.run.checkpoint import Checkpoint, checkpoint_path, load_checkpoint, save_checkpoint
-from qdcli.run.episode import EpisodeTally, explorer_module
+from qdcli.run.episode import EpisodeTally
 from qdcli.run.eval_pool import EvalPool, evaluate_point
 from qdcli.run.evaluation import SessionFactory, frozen_agent, run_evaluation
 from qdcli.run.events import append_event
@@ -54,6 +48,7 @@ from qdcli.run.tasks import (
     map_for_episode,
     total_steps,
 )
+from qdcli.run.train_step import CompiledSteps, engine_step
 from qdcli.world.session import GameSession, episode_seed
 
 MAX_ENGINE_RESTARTS = 3
@@ -230,9 +225,12 @@ class _Seed:
         next_ckpt = (st.phase_step // ckpt_every + 1) * ckpt_every
         episode_in_phase = sum(1 for r in st.episode_rows if r["phase"] == phase.name)
         encoder = FeatureEncoder(modules)
+        compiled: dict[str, CompiledSteps] = {}  # per map: this phase's compiled steps
         while st.phase_step < phase.steps:
             map_name = map_for_episode(phase, episode_in_phase)
-            evaluated = self._train_episode(phase, modules, encoder, agent, st, map_name, every)
+            if map_name not in compiled:  # before the episode starts: it compiles or loads
+                compiled[map_name] = CompiledSteps(self.session(map_name), modules, agent, encoder)
+            evaluated = self._train_episode(phase, modules, compiled[map_name], agent, st, every)
             episode_in_phase += 1
             self._collect_evals(st)
             if st.phase_step >= next_ckpt or (evaluated and save_after_eval):
@@ -246,16 +244,15 @@ class _Seed:
         self,
         phase: Phase,
         modules: list[Module],
-        encoder: FeatureEncoder,
+        steps: CompiledSteps,
         agent: QDecompositionAgent,
         st: _SeedState,
-        map_name: str,
         every: int,
     ) -> bool:
         """Play one training episode (cut short at the phase's step budget). Returns
         whether an evaluation ran during it."""
         t0 = time.perf_counter()
-        session = self.session(map_name)
+        session = steps.session
         map_cfg = session.map
         obs = session.new_episode(episode_seed(self.task.seed, "train", st.episode))
         for m in modules:
@@ -264,46 +261,45 @@ class _Seed:
         alpha0 = schedules.value(phase.alpha, st.phase_step)
         eps0 = schedules.value(phase.epsilon, st.phase_step)
         a = agent.begin_episode(features_of(modules, obs), eps0)
-        # The per-step loop: local names, and as few Python calls as possible (right after
-        # the engine's step each one is cold; docs/engine.md, Speed). The agent adds up the
-        # module rewards (episode_returns).
-        tally = EpisodeTally()
+        steps.start(obs, a)
+        # The per-step loop: local names, one compiled call a step, and one look up from
+        # the engine at the steps where something else is due (right after the engine's
+        # step every Python call is a cold one; docs/engine.md, Speed).
         evaluated = False
         end_reason = "budget"
-        explorer = explorer_module(modules)
         phase_steps = phase.steps
         rates, first, last = self.rates, 0, 0  # window: alphas[s - first] = α at step s < last
-        step, attack = session.step, self.attack
-        agent_step, module_rewards = agent.step_packed, StepRewards(modules)
+        step_state, step, arrays = session.step_state, engine_step, steps.arrays
+        phase_step, offset = st.phase_step, st.total_step - st.phase_step
+        stop = _next_stop(phase_step, offset, every, phase_steps)
         while True:
-            obs2 = step(a)
-            ev = step_events(obs, obs2, a, attack)
-            rewards = module_rewards(obs, obs2, ev)
-            if ev is not NO_EVENTS:
-                tally.add(ev, None)
-            if explorer is not None:
-                tally.exploration += explorer.exploration_progress
-            st.phase_step += 1
-            st.total_step += 1
-            phase_step = st.phase_step
+            state = step_state(a)
+            phase_step += 1
             if phase_step >= last:  # α at phase_step - 1, ε at phase_step
                 first, alphas, epsilons = rates.window(phase_step - 1)
                 last = first + len(alphas) - 1
-            alpha = alphas[phase_step - 1 - first]
-            if obs2.done:
-                agent.end_episode(rewards, alpha=alpha)
-                end_reason = obs2.end_reason or "timeout"
+            if state is None:  # the engine's episode is over
+                obs2 = session.observe()
+                steps.end(obs2, alphas[phase_step - 1 - first])
+                end_reason, a = obs2.end_reason or "timeout", END
             else:
-                eps = epsilons[phase_step - first]
-                a = agent_step(rewards, obs2, alpha=alpha, epsilon=eps, encoder=encoder)
-            if every > 0 and phase_step % every == 0 and phase_step < phase_steps:
-                self._evaluate(phase, agent, st)
-                evaluated = True
-            if obs2.done or phase_step >= phase_steps:
-                break  # a budget cut mid-episode is logged with end_reason "budget"
-            obs = obs2
-            if st.total_step % 500 == 0:
-                self._report(st, phase=phase)
+                alpha, epsilon = alphas[phase_step - 1 - first], epsilons[phase_step - first]
+                a = step(arrays, *state, alpha, epsilon)
+                if a < 0:
+                    steps.check(a)  # raises unless END: out of shells
+                    end_reason = "no_ammo"
+            if a < 0 or phase_step >= stop:
+                st.phase_step, st.total_step = phase_step, phase_step + offset
+                if every > 0 and phase_step % every == 0 and phase_step < phase_steps:
+                    self._evaluate(phase, agent, st)
+                    evaluated = True
+                if a < 0 or phase_step >= phase_steps:
+                    break  # a budget cut mid-episode is logged with end_reason "budget"
+                if st.total_step % 500 == 0:
+                    self._report(st, phase=phase)
+                stop = _next_stop(phase_step, offset, every, phase_steps)
+        steps.close(ended=a == END)
+        tally = EpisodeTally.of(steps.tally())
         returns = agent.episode_returns()
         row = {
             "run": self.task.run,
@@ -311,7 +307,7 @@ class _Seed:
             "seed": self.task.seed,
             "phase": phase.name,
             "episode": st.episode,
-            "map": map_name,
+            "map": map_cfg.name,
             "step_start": step_start,
             "step_end": st.phase_step,
             "steps": st.phase_step - step_start,
@@ -462,6 +458,14 @@ def run_seed(
         run_evaluation(task, progress, session_factory=session_factory)
     else:
         _Seed(task, progress, session_factory).run()
+
+
+def _next_stop(phase_step: int, offset: int, every: int, phase_steps: int) -> int:
+    """The next phase step after `phase_step` at which the training loop has something
+    to do besides stepping: an evaluation (every `every`), the phase's end, or a progress
+    report (every 500 total steps; total = phase step + offset)."""
+    stop = min(phase_steps, phase_step + 500 - (phase_step + offset) % 500)
+    return min(stop, (phase_step // every + 1) * every) if every > 0 else stop
 
 
 def _mean_score(rows: list[dict]) -> float | None:
