@@ -7,7 +7,8 @@
     step and state, reading the state into arrays, the compiled step), each timed apart
     (median microseconds per step);
 (c) the full training loop (agent choosing and learning, episode logging), compared with
-    a bare engine loop replaying exactly the episodes and actions (c) played. The engine's
+    a bare engine loop replaying exactly the episodes and actions (c) played (recorded
+    in a second, untimed run of the same seed, so that the timed loop is `qd train`'s). The engine's
     cost per step depends on what is on screen, and a learning agent does not play like
     random actions, so (c) against (a) would compare two different games; replaying the
     same actions on the same episode seeds gives the same game, step for step.
@@ -154,59 +155,82 @@ def bench_stages(cfg: Config, map_name: str, steps: int, core: int) -> dict[str,
     return {name: round(statistics.median(t) / 1000, 2) for name, t in times.items()}
 
 
-_clock = time.perf_counter
-
-
-class _RecordingSession(GameSession):
-    """A GameSession that remembers each episode's seed and actions, and times the span
-    from the first episode start to the last step (engine start-up excluded)."""
+class _StampedSession(GameSession):
+    """A GameSession that remembers each episode's engine seed and when the first episode
+    started (engine start-up excluded); nothing per step, so the loop runs as in `qd
+    train`."""
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        self.episodes: list[tuple[int, list[int]]] = []
+        self.seeds: list[int] = []
         self.t_first: float | None = None
-        self.t_last = 0.0
 
     def new_episode(self, seed: int, record=None):
         if self.t_first is None:
             self.t_first = time.perf_counter()
-        actions: list[int] = []
-        self.episodes.append((int(seed), actions))
-        self._record = actions.append  # one bound call a step: this overhead counts as ours
+        self.seeds.append(int(seed))
+        return super().new_episode(seed, record)
+
+
+class _RecordingSession(_StampedSession):
+    """A _StampedSession that also remembers each episode's actions."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.actions: list[list[int]] = []
+
+    def new_episode(self, seed: int, record=None):
+        self.actions.append([])
+        self._record = self.actions[-1].append
         return super().new_episode(seed, record)
 
     def step(self, action: int):
         self._record(action)
-        obs = super().step(action)
-        self.t_last = _clock()
-        return obs
+        return super().step(action)
 
     def step_state(self, action: int):
         self._record(action)
-        state = super().step_state(action)
-        self.t_last = _clock()
-        return state
+        return super().step_state(action)
 
 
 def bench_training(cfg: Config, map_name: str, steps: int, core: int) -> float:
     """Steps/s of the real training loop: one seed of `qd train`, logging on, no
     evaluation, engine start-up not timed."""
-    return _train_recorded(cfg, map_name, steps, core)[0]
+    return _train(cfg, map_name, steps, core, _StampedSession)[0]
 
 
 def _train_recorded(cfg: Config, map_name: str, steps: int, core: int):
-    """(training steps/s, the episodes played as [(engine seed, actions)])."""
+    """(training steps/s, the episodes played as [(engine seed, actions)]). The timed run
+    records nothing per step; a second run of the same seed records the actions (the
+    same ones: a seed's run is deterministic, and the episode seeds are checked)."""
+    rate, timed = _train(cfg, map_name, steps, core, _StampedSession)
+    _, recorded = _train(cfg, map_name, steps, core, _RecordingSession)
+    if recorded.seeds != timed.seeds:
+        raise QdError("bench: the recorded training run did not replay the timed one")
+    return rate, list(zip(recorded.seeds, recorded.actions, strict=True))
+
+
+def _train(cfg: Config, map_name: str, steps: int, core: int, session_class):
+    """(training steps/s, the session) of one seed of `qd train` on `map_name`."""
     from qdcli.run.plan import method_phases
     from qdcli.run.seed_loop import run_seed
     from qdcli.run.tasks import SeedTask
 
     cfg = replace(cfg, checkpoint_every=10**9)
     phase = replace(method_phases(cfg, "train")[0], maps=(map_name,), steps=steps)
-    sessions: list[_RecordingSession] = []
+    sessions: list[_StampedSession] = []
 
-    def factory(*args, **kwargs) -> _RecordingSession:
-        sessions.append(_RecordingSession.from_config(*args, **kwargs))
+    def factory(*args, **kwargs) -> _StampedSession:
+        sessions.append(session_class.from_config(*args, **kwargs))
         return sessions[-1]
+
+    # The loop's end: its last progress report, which follows the last episode's row
+    # (the final one, done, follows writing the logs).
+    reports: list[float] = []
+
+    def progress(p) -> None:
+        if not p.done:
+            reports.append(time.perf_counter())
 
     with tempfile.TemporaryDirectory() as tmp:
         task = SeedTask(
@@ -221,9 +245,9 @@ def _train_recorded(cfg: Config, map_name: str, steps: int, core: int):
             eval_epsilon=0.0,
             core=core,
         )
-        run_seed(task, session_factory=factory)
-    (rec,) = sessions
-    return steps / (rec.t_last - rec.t_first), rec.episodes
+        run_seed(task, progress, session_factory=factory)
+    (session,) = sessions
+    return steps / (reports[-1] - session.t_first), session
 
 
 def _replay_rate(cfg: Config, map_name: str, episodes, core: int) -> float:
