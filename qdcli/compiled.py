@@ -2,8 +2,8 @@
 float functions whose CPython results a compiled step must reproduce bit for bit.
 
 Why numba: a plain PyPI wheel (no compiler at install), kernels stay Python source next
-to the code they replace, and `cache=True` keeps the machine code on disk (__pycache__),
-so only the first process after an install or an edit pays the compile.
+to the code they replace, and its cache keeps the machine code on disk (__pycache__), so
+only the first process after an install or an edit pays the compile.
 
 `hypot` is CPython's `math.hypot` of two numbers (Modules/mathmodule.c, `vector_norm`:
 scaling by a power of two, error-free squaring and summation, one differential
@@ -15,11 +15,46 @@ and `math.sqrt` compile to the same operations as CPython's already.
 
 from __future__ import annotations
 
+import hashlib
 import math
+from pathlib import Path
 
 import numba
+from numba.core.caching import FunctionCache
 
-jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+# Every source file with compiled functions, relative to the package (tests/test_compiled.py
+# checks the list).
+KERNEL_SOURCES = (
+    "compiled.py", "agent/kernels.py", "agent/encoder.py", "agent/step_rules.py",
+    "agent/compiled_step.py", "world/engine_state.py", "run/train_step.py",
+)  # fmt: skip
+
+
+def _sources_digest() -> str:
+    root = Path(__file__).parent
+    digest = hashlib.sha256()
+    for name in KERNEL_SOURCES:
+        digest.update((root / name).read_bytes())
+    return digest.hexdigest()
+
+
+_SOURCES = _sources_digest()
+
+
+class _SourceKeyedCache(FunctionCache):
+    """numba's on-disk cache, keyed also by the contents of every KERNEL_SOURCES file.
+    numba keys a cached function by its own bytecode and file only, so after an edit of
+    a kernel that it calls (compiled into it) it would load the old machine code."""
+
+    def _index_key(self, sig, codegen):
+        return (*super()._index_key(sig, codegen), _SOURCES)
+
+
+def jit(func):
+    """numba.njit(cache=True, nogil=True, error_model="numpy"), with _SourceKeyedCache."""
+    dispatcher = numba.njit(nogil=True, error_model="numpy")(func)
+    dispatcher._cache = _SourceKeyedCache(dispatcher.py_func)  # what cache=True sets up
+    return dispatcher
 
 _VELTKAMP = 134217729.0  # 2**27 + 1: splits a double into two 26-bit halves
 _DBL_MIN = 2.2250738585072014e-308

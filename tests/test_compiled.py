@@ -2,11 +2,13 @@
 and so does the label geometry built on them (world/engine_state.py)."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from qdcli.compiled import hypot
+import qdcli
+from qdcli.compiled import KERNEL_SOURCES, hypot
 from qdcli.world.engine_state import depth_rays, object_geometry
 from qdcli.world.session import DEPTH_LUT
 
@@ -60,3 +62,12 @@ def test_depth_rays_are_the_table_lookup():
     pixels = np.array([9608, 9626, 0, 120 * 160 - 1], np.int64)
     assert np.array_equal(depth_rays(depth, pixels, DEPTH_LUT), DEPTH_LUT[depth.ravel()[pixels]])
     assert depth_rays(np.zeros((0, 0), np.uint8), np.zeros(0, np.int64), DEPTH_LUT).shape == (0,)
+
+
+def test_kernel_sources_are_every_file_with_compiled_functions():
+    """The cache key covers every compiled function's source (compiled._SourceKeyedCache)."""
+    root = Path(qdcli.__file__).parent
+    with_jit = {
+        p.relative_to(root).as_posix() for p in root.rglob("*.py") if "\n@jit" in p.read_text()
+    }
+    assert with_jit == set(KERNEL_SOURCES)
