@@ -7,11 +7,11 @@
     step and state, reading the state into arrays, the compiled step), each timed apart
     (median microseconds per step);
 (c) the full training loop (agent choosing and learning, episode logging), compared with
-    a bare engine loop replaying exactly the episodes and actions (c) played (recorded
-    in a second, untimed run of the same seed, so that the timed loop is `qd train`'s). The engine's
-    cost per step depends on what is on screen, and a learning agent does not play like
-    random actions, so (c) against (a) would compare two different games; replaying the
-    same actions on the same episode seeds gives the same game, step for step.
+    a bare engine loop replaying exactly the episodes and actions (c) played, just before
+    and just after it (`_train_and_replay`). The engine's cost per step depends on what is
+    on screen, and a learning agent does not play like random actions, so (c) against
+    (a) would compare two different games; replaying the same actions on the same
+    episode seeds gives the same game, step for step.
 Each runs `steps` learning steps on the same map in the same process, pinned to one
 core. Engine start-up is not timed (it is paid once per seed, not per step).
 """
@@ -199,15 +199,21 @@ def bench_training(cfg: Config, map_name: str, steps: int, core: int) -> float:
     return _train(cfg, map_name, steps, core, _StampedSession)[0]
 
 
-def _train_recorded(cfg: Config, map_name: str, steps: int, core: int):
-    """(training steps/s, the episodes played as [(engine seed, actions)]). The timed run
-    records nothing per step; a second run of the same seed records the actions (the
-    same ones: a seed's run is deterministic, and the episode seeds are checked)."""
-    rate, timed = _train(cfg, map_name, steps, core, _StampedSession)
+def _train_and_replay(cfg: Config, map_name: str, steps: int, core: int) -> tuple[float, float]:
+    """(training steps/s, the bare engine's steps/s replaying the same episodes). The
+    actions come from a first, untimed run that records them (a seed's run is
+    deterministic; the timed run's episode seeds are checked against it); the timed run
+    records nothing per step. The replay runs just before and just after the timed run,
+    and counts both: a slow spell of a shared machine then weighs on both sides alike."""
     _, recorded = _train(cfg, map_name, steps, core, _RecordingSession)
-    if recorded.seeds != timed.seeds:
-        raise QdError("bench: the recorded training run did not replay the timed one")
-    return rate, list(zip(recorded.seeds, recorded.actions, strict=True))
+    episodes = list(zip(recorded.seeds, recorded.actions, strict=True))
+    before = _replay_seconds(cfg, map_name, episodes, core)
+    rate, timed = _train(cfg, map_name, steps, core, _StampedSession)
+    after = _replay_seconds(cfg, map_name, episodes, core)
+    if timed.seeds != recorded.seeds:
+        raise QdError("bench: the timed training run did not replay the recorded one")
+    replayed = sum(len(actions) for _, actions in episodes)
+    return rate, 2 * replayed / (before + after)
 
 
 def _train(cfg: Config, map_name: str, steps: int, core: int, session_class):
@@ -250,12 +256,11 @@ def _train(cfg: Config, map_name: str, steps: int, core: int, session_class):
     return steps / (reports[-1] - session.t_first), session
 
 
-def _replay_rate(cfg: Config, map_name: str, episodes, core: int) -> float:
-    """Steps/s of the bare engine (depth + labels, as the session) replaying episodes."""
+def _replay_seconds(cfg: Config, map_name: str, episodes, core: int) -> float:
+    """Seconds the bare engine (depth + labels, as the session) takes to replay episodes."""
     game = _bare_game(cfg, map_name, core)
     n = len(cfg.game.actions)
     onehot = [[i == a for i in range(n)] for a in range(n)]
-    steps = sum(len(actions) for _, actions in episodes)
     t0 = time.perf_counter()
     for seed, actions in episodes:
         game.set_seed(seed)
@@ -265,7 +270,7 @@ def _replay_rate(cfg: Config, map_name: str, episodes, core: int) -> float:
             game.get_state()
     dt = time.perf_counter() - t0
     game.close()
-    return steps / dt
+    return dt
 
 
 def run_bench(
@@ -276,8 +281,7 @@ def run_bench(
     try:
         eng = bench_engine(cfg, map_name, steps, core)
         loop, us = bench_session(cfg, map_name, steps, core)
-        train, episodes = _train_recorded(cfg, map_name, steps, core)
-        replay = _replay_rate(cfg, map_name, episodes, core)
+        train, replay = _train_and_replay(cfg, map_name, steps, core)
         stages = bench_stages(cfg, map_name, steps, core)
     finally:
         os.sched_setaffinity(0, before)
