@@ -130,6 +130,7 @@ class CompiledSteps:
             self.arrays, variables_of(obs), _NO_KINDS, _NO_FLOATS, _NO_FLOATS, obs.rays, True,
             obs.end_reason == "death", alpha, 0.0,
         )  # fmt: skip
+
     def check(self, answer: int) -> None:
         """Raise the error a negative answer of engine_step names, unless it is END."""
         if answer >= 0 or answer == END:
