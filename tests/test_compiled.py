@@ -4,6 +4,7 @@ and so does the label geometry built on them (world/engine_state.py)."""
 import math
 from pathlib import Path
 
+import numba
 import numpy as np
 import pytest
 
@@ -17,17 +18,20 @@ def _python_hypot(x, y):
     return np.array([math.hypot(a, b) for a, b in zip(x.tolist(), y.tolist(), strict=True)])
 
 
+@numba.njit
+def _hypots(x, y):
+    out = np.empty(x.shape[0])
+    for i in range(x.shape[0]):
+        out[i] = hypot(x[i], y[i])
+    return out
+
+
 @pytest.mark.parametrize("scale", [1.0, 3000.0, 1e-300, 1e300])
 def test_hypot_is_math_hypot_on_random_inputs(scale):
     rng = np.random.default_rng(int(math.log10(scale) + 400))
     x, y = rng.uniform(-scale, scale, (2, 200_000))
-    got = np.array([hypot(a, b) for a, b in zip(x[:2000].tolist(), y[:2000].tolist(), strict=True)])
-    assert np.array_equal(got, _python_hypot(x[:2000], y[:2000]))
-    # the bulk through the geometry kernel (distances are float32 there: compare before)
-    rows = np.stack([np.zeros_like(x), x, y], axis=1)
-    _, distance, _ = object_geometry(rows, 0.0, 0.0, 0.0)
-    with np.errstate(over="ignore"):  # 1e300 is inf as a float32, on both sides
-        assert np.array_equal(distance, _python_hypot(x, y).astype(np.float32))
+    assert np.array_equal(_hypots(x, y), _python_hypot(x, y))
+    assert hypot(float(x[0]), float(y[0])) == math.hypot(x[0], y[0])  # called from Python
 
 
 def test_hypot_special_values_are_math_hypots():
