@@ -9,11 +9,11 @@ from test_encoder import random_rays
 
 from qdcli.agent.compiled_step import END, TALLY, learn_step, start_episode, step_fields
 from qdcli.agent.encoder import FeatureEncoder
-from qdcli.agent.modules import build_modules, features_of, step_events
+from qdcli.agent.modules import build_modules, explorer_module, features_of, step_events
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.config import MODULE_NAMES, load_config
 from qdcli.observation import Kind, Observation, VisibleObjects, variables_of
-from qdcli.run.episode import EpisodeTally, explorer_module
+from qdcli.run.episode import EpisodeTally
 from qdcli.run.train_step import new_episode_arrays
 from qdcli.world.session import DEPTH_LUT
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from qdcli.agent.encoder import RAY_MISMATCH, FeatureEncoder, _encode
 from qdcli.agent.kernels import BAD_INDEX, choose_and_learn, record_and_learn
-from qdcli.agent.modules import Module
+from qdcli.agent.modules import Module, explorer_module
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.agent.step_rules import count_events, module_reward
 from qdcli.compiled import jit
@@ -57,14 +57,14 @@ def step_fields(
     `rng` (default its own)."""
     k = agent.kernel_arrays()
     m = len(modules)
-    explorer = next((j for j, mod in enumerate(modules) if mod.name == "exploration"), -1)
+    explorer = explorer_module(modules)
     capacity = m + sum(mod.n_features for mod in modules)
     return dict(
         zip(("spec", "edges", "max_r", "rules", "seen"), encoder.tables, strict=True),
         reward_rows=np.array([mod.reward_row for mod in modules]).reshape(m, -1),
         circles=np.array([mod.circle for mod in modules]).reshape(m, 3),
         bump_thresholds=np.array([mod.bump_threshold32 for mod in modules], np.float64),
-        explorer=explorer,
+        explorer=-1 if explorer is None else modules.index(explorer),
         rng=k.rng if rng is None else rng,
         w=k.w,
         layout=k.layout,

@@ -312,6 +312,11 @@ def features_of(modules: list[Module], obs: Observation) -> list[np.ndarray]:
     ]
 
 
+def explorer_module(modules: list[Module]) -> Module | None:
+    """The module whose exploration progress is the navigation score, if any."""
+    return next((m for m in modules if m.name == "exploration"), None)
+
+
 def build_modules(
     cfg_modules: dict[str, ModuleConfig], names: tuple[str, ...] | list[str], fov: float, bias: bool
 ) -> list[Module]:

@@ -30,10 +30,10 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from qdcli.agent.modules import StepEvents
+from qdcli.agent.modules import StepEvents, explorer_module
 from qdcli.config import MODULE_NAMES, Config
 from qdcli.errors import QdError
-from qdcli.run.episode import EpisodeTally, explorer_module
+from qdcli.run.episode import EpisodeTally
 from qdcli.run.logs import EPISODES, EVALS, log_path, seed_dir, write_log
 from qdcli.run.plan import RunPlan
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from qdcli.agent.encoder import FeatureEncoder
-from qdcli.agent.modules import Module, StepEvents, features_of, step_events
+from qdcli.agent.modules import Module, StepEvents, explorer_module, features_of, step_events
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.config import MapConfig
 from qdcli.run.trace import TraceRow, default_trace_path, write_trace
@@ -61,10 +61,6 @@ class EpisodeTally:
         )
 
 
-def explorer_module(modules: list[Module]) -> Module | None:
-    return next((m for m in modules if m.name == "exploration"), None)
-
-
 def play_episode(
     session: GameSession,
     modules: list[Module],
@@ -88,14 +84,15 @@ def play_episode(
     obs = session.new_episode(seed, record=record)
     for m in modules:
         m.reset(obs)
-    if steps is None:
-        steps = CompiledSteps(session, modules, agent, FeatureEncoder(modules), learn=False,
-                              rng=rng)  # fmt: skip
     if record is None:
+        if steps is None:
+            steps = CompiledSteps(session, modules, agent, FeatureEncoder(modules), learn=False,
+                                  rng=rng)  # fmt: skip
         n, tally, end_reason = _play_compiled(session, agent, steps, obs, epsilon, rng)
-    else:
-        n, tally, end_reason = _play_traced(session, modules, agent, steps.encoder, obs, attack,
-                                            seed, epsilon, rng, record)  # fmt: skip
+    else:  # a traced episode steps in Python: it needs no compiled steps
+        encoder = steps.encoder if steps is not None else FeatureEncoder(modules)
+        n, tally, end_reason = _play_traced(session, modules, agent, encoder, obs, attack, seed,
+                                            epsilon, rng, record)  # fmt: skip
     return {
         "map": session.map.name,
         "score": tally.score(session.map, n * session.frameskip),

@@ -157,12 +157,20 @@ class CompiledSteps:
             self._agent.continue_from(f["feats"][turn], action)
 
 
+_warm = False
+
+
 def _warm_up(fields: dict, session: GameSession) -> None:
-    """Load (or compile) engine_step before the first step is timed: on copies of the
-    arrays, frozen, with an empty state of the session's shapes."""
+    """Load (or compile) engine_step before the first step is timed, once per process
+    (every EpisodeArrays has the same numba type): on copies of the arrays, frozen, with
+    an empty state of the session's shapes."""
+    global _warm
+    if _warm:
+        return
     scratch = {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in fields.items()}
     scratch.update(step_flags=0, end_flags=0, rng=np.random.default_rng(0))
     arrays = new_episode_arrays(scratch)
     variables = np.zeros(int(session.var_index.max()) + 1)
     depth = NO_DEPTH if session.ray_pixels.shape[0] == 0 else session.depth_like()
     engine_step(arrays, variables, NO_ROWS, depth, 0.0, 0.0)
+    _warm = True
