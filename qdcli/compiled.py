@@ -26,7 +26,7 @@ from numba.core.caching import FunctionCache
 # checks the list).
 KERNEL_SOURCES = (
     "compiled.py", "agent/kernels.py", "agent/encoder.py", "agent/step_rules.py",
-    "agent/compiled_step.py", "world/engine_state.py", "run/train_step.py",
+    "agent/compiled_step.py", "world/engine_state.py", "run/loop/compiled_steps.py",
 )  # fmt: skip
 
 
@@ -55,6 +55,7 @@ def jit(func):
     dispatcher = numba.njit(nogil=True, error_model="numpy")(func)
     dispatcher._cache = _SourceKeyedCache(dispatcher.py_func)  # what cache=True sets up
     return dispatcher
+
 
 _VELTKAMP = 134217729.0  # 2**27 + 1: splits a double into two 26-bit halves
 _DBL_MIN = 2.2250738585072014e-308

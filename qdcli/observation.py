@@ -106,6 +106,7 @@ def variables_of(obs: Observation) -> np.ndarray:
     """An observation's game variables as float64 (VARIABLES order)."""
     return np.array([getattr(obs, name) for name in VARIABLES], np.float64)
 
+
 _OBSERVATION_FIELDS = (
     "step", "health", "armor", "shells", "kills", "x", "y", "angle", "shots", "objects", "rays",
     "done", "end_reason",

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from qdcli.world.build import MAP_SOURCES_DIR
 from qdcli.world.engine import create_game
+from qdcli.world.map_build import MAP_SOURCES_DIR
 
 
 @pytest.fixture

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 
 from qdcli.agent.weights import load_weights
-from qdcli.run.logs import WALL_CLOCK_COLUMNS, read_run
+from qdcli.run.folder.logs import WALL_CLOCK_COLUMNS, read_run
 
 
 def frames(run_dir: Path) -> tuple[pd.DataFrame, pd.DataFrame]:

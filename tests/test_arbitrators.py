@@ -27,7 +27,7 @@ from qdcli.agent.weights import (
 from qdcli.cli.app import app
 from qdcli.config import ARBITRATORS, MODULE_NAMES, config_to_dict, load_config, override
 from qdcli.errors import QdError
-from qdcli.run.logs import read_run
+from qdcli.run.folder.logs import read_run
 
 QUICK = "experiments/quick.toml"
 

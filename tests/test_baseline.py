@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 from qdcli.cli.app import app
 from qdcli.config import MODULE_NAMES
 from qdcli.errors import QdError
-from qdcli.run.logs import read_run
+from qdcli.run.folder.logs import read_run
 
 QUICK = "experiments/quick.toml"
 HAVE_SB3 = importlib.util.find_spec("stable_baselines3") is not None

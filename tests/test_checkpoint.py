@@ -16,7 +16,12 @@ from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.agent.weights import save_weights
 from qdcli.cli.app import app
 from qdcli.errors import QdError
-from qdcli.run.checkpoint import Checkpoint, checkpoint_path, load_checkpoint, save_checkpoint
+from qdcli.run.folder.checkpoint import (
+    Checkpoint,
+    checkpoint_path,
+    load_checkpoint,
+    save_checkpoint,
+)
 
 PACKAGE = Path(__file__).resolve().parent.parent / "qdcli"
 QUICK = Path(__file__).resolve().parent.parent / "experiments" / "quick.toml"

@@ -18,10 +18,11 @@ from qdcli.cli.display import RunDisplay
 from qdcli.cli.options import OPTIONS, TRAINING, Options, resume_command
 from qdcli.config import load_config, parse_set
 from qdcli.errors import QdError
-from qdcli.run import speed
-from qdcli.run.plan import newest_pretrain_run, plan_training
-from qdcli.run.progress import Progress
-from qdcli.run.run_toml import RunToml, run_difference, stored_form
+from qdcli.run.bench import speed
+from qdcli.run.folder.run_toml import RunToml, stored_form
+from qdcli.run.loop.progress import Progress
+from qdcli.run.planning.plan import newest_pretrain_run, plan_training
+from qdcli.run.planning.run_dir import run_difference
 
 runner = CliRunner()
 PLAN = ("--config", "quick", "--seeds", "4", "--steps", "1000", "--eval-every", "500")

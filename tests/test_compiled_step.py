@@ -13,8 +13,8 @@ from qdcli.agent.modules import build_modules, explorer_module, features_of, ste
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.config import MODULE_NAMES, load_config
 from qdcli.observation import Kind, Observation, VisibleObjects, variables_of
-from qdcli.run.episode import EpisodeTally
-from qdcli.run.train_step import new_episode_arrays
+from qdcli.run.loop.compiled_steps import new_episode_arrays
+from qdcli.run.loop.episode import EpisodeTally
 from qdcli.world.session import DEPTH_LUT
 
 THESIS = load_config("thesis")

@@ -605,7 +605,7 @@ def test_the_survival_term_counts_seconds_and_adds_nothing_when_unset():
     from dataclasses import replace
 
     from qdcli.config import ScoreRule
-    from qdcli.run.episode import EpisodeTally
+    from qdcli.run.loop.episode import EpisodeTally
 
     cfg = load_config(THESIS)
     m = cfg.maps["validation"]

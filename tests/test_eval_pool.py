@@ -9,10 +9,10 @@ from same_run import assert_same_run
 from typer.testing import CliRunner
 
 from qdcli.cli.app import app
-from qdcli.run.backends import available_cores
-from qdcli.run.eval_pool import share_spare_workers
-from qdcli.run.logs import read_log
-from qdcli.run.tasks import EvalTask, SeedTask
+from qdcli.run.folder.logs import read_log
+from qdcli.run.loop.eval_pool import share_spare_workers
+from qdcli.run.loop.tasks import EvalTask, SeedTask
+from qdcli.run.workers.backends import available_cores
 
 REPO = Path(__file__).resolve().parent.parent
 runner = CliRunner()
@@ -75,8 +75,8 @@ def test_a_pinned_seeds_evaluator_runs_on_a_core_of_its_own():
     they must look for a free slot among the cores the seed had before pinning."""
     import os
 
-    from qdcli.run.cores import core_slot
-    from qdcli.run.eval_pool import EvalPool
+    from qdcli.run.loop.eval_pool import EvalPool
+    from qdcli.run.machine.cores import core_slot
 
     with core_slot() as seed_core:
         assert os.sched_getaffinity(0) == {seed_core}

@@ -15,9 +15,9 @@ from qdcli.cli.app import app
 from qdcli.cli.experiment import register
 from qdcli.config import MODULE_NAMES, dump_config, load_config
 from qdcli.errors import QdError
-from qdcli.run.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
-from qdcli.run.grid import Overrides, grid_status, plan_grid
-from qdcli.run.run_toml import read_run_toml
+from qdcli.run.folder.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
+from qdcli.run.folder.run_toml import read_run_toml
+from qdcli.run.planning.grid import Overrides, grid_status, plan_grid
 
 REPO = Path(__file__).resolve().parent.parent
 QUICK = REPO / "experiments" / "quick.toml"

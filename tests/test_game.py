@@ -13,7 +13,7 @@ import pytest
 from qdcli.agent.modules import build_modules, step_events
 from qdcli.config import MODULE_NAMES, MapConfig, ScoreRule, load_config
 from qdcli.observation import Kind
-from qdcli.world.build import build_source
+from qdcli.world.map_build import build_source
 from qdcli.world.mapsource import load_source
 from qdcli.world.session import GameSession, RaySpec, episode_seed
 

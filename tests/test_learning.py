@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from qdcli.cli.app import app
-from qdcli.run.logs import read_run
+from qdcli.run.folder.logs import read_run
 
 
 def pretrain(tmp_path, module: str, steps: int):

@@ -10,8 +10,8 @@ from typer.testing import CliRunner
 from qdcli.cli.app import app
 from qdcli.config import MAP_NAMES
 from qdcli.errors import QdError
-from qdcli.world.build import MAP_SOURCES_DIR, build_all, build_map, load, map_summary
 from qdcli.world.engine import check_map
+from qdcli.world.map_build import MAP_SOURCES_DIR, build_all, build_map, load, map_summary
 from qdcli.world.mapsource import load_source
 from qdcli.world.udmf import level_from_rooms, signed_area
 from qdcli.world.wad import pack_wad, read_wad
@@ -178,7 +178,7 @@ def test_source_mistakes_raise_one_line_naming_the_file(tmp_path, old, new, mess
 
 def test_rooms_overlapping_along_an_edge_are_refused(tmp_path):
     text = GOOD + "[[rooms]]\nrect = [-500, -500, 500, 500]\n"
-    from qdcli.world.build import build_source
+    from qdcli.world.map_build import build_source
 
     with pytest.raises(QdError, match="overlap"):
         build_source(load_source(_write(tmp_path, text)))

@@ -14,8 +14,8 @@ import pytest
 import vizdoom
 
 from qdcli.config import BUTTONS, MAP_NAMES
-from qdcli.world.build import MAP_SOURCES_DIR, load
 from qdcli.world.engine import GAME_VARIABLES, SHOTS_VARIABLE
+from qdcli.world.map_build import MAP_SOURCES_DIR, load
 from qdcli.world.mapsource import ITEM_ACTORS, MONSTER_ACTORS
 
 pytestmark = pytest.mark.engine

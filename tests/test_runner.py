@@ -18,8 +18,8 @@ from typer.testing import CliRunner
 from qdcli.agent.weights import load_weights
 from qdcli.cli.app import app
 from qdcli.config import load_config
-from qdcli.run.events import read_events
-from qdcli.run.logs import read_run
+from qdcli.run.folder.event_log import read_events
+from qdcli.run.folder.logs import read_run
 
 QUICK = "experiments/quick.toml"
 runner = CliRunner()
@@ -166,7 +166,7 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
 
 
 def _checkpoint_step(path: Path) -> int:
-    from qdcli.run.checkpoint import load_checkpoint
+    from qdcli.run.folder.checkpoint import load_checkpoint
 
     try:
         return load_checkpoint(path).phase_step
@@ -462,7 +462,7 @@ def test_evaluate_plays_any_wad_and_refuses_weights_of_another_grid(tmp_path):
 def test_evaluate_record_saves_demo_trace_and_video_that_agree_with_the_log(tmp_path):
     import imageio.v2 as iio
 
-    from qdcli.run.trace import read_trace
+    from qdcli.run.loop.trace import read_trace
 
     pre = pretrain_shooting(tmp_path)
     rec = tmp_path / "rec"

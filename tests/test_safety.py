@@ -24,11 +24,11 @@ from typer.testing import CliRunner
 
 from qdcli.cli.app import app
 from qdcli.errors import QdError
-from qdcli.run.checkpoint import checkpoint_path, load_checkpoint
-from qdcli.run.lock import hold_run_lock, release_run_lock
-from qdcli.world.build import MAP_SOURCES_DIR
+from qdcli.run.folder.checkpoint import checkpoint_path, load_checkpoint
+from qdcli.run.folder.lock import hold_run_lock, release_run_lock
 from qdcli.world.engine import check_map
 from qdcli.world.engine_guard import engines_of
+from qdcli.world.map_build import MAP_SOURCES_DIR
 
 REPO = Path(__file__).resolve().parent.parent
 QUICK = REPO / "experiments" / "quick.toml"
@@ -338,7 +338,7 @@ def test_a_read_only_results_folder_is_one_line_and_untouched(finished_run):
     ckpt = load_checkpoint(checkpoint_path(seed))
     from dataclasses import replace
 
-    from qdcli.run.checkpoint import save_checkpoint
+    from qdcli.run.folder.checkpoint import save_checkpoint
 
     save_checkpoint(checkpoint_path(seed), replace(ckpt, done=False))
     before = _tree_digest(results)

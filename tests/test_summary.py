@@ -19,7 +19,7 @@ from qdcli.cli.app import _QdGroup
 from qdcli.cli.plot import register
 from qdcli.config import MODULE_NAMES
 from qdcli.errors import QdError
-from qdcli.run.logs import EPISODES, EVALS, log_path, write_log
+from qdcli.run.folder.logs import EPISODES, EVALS, log_path, write_log
 
 T_975_2 = 4.302652729911275  # scipy.stats.t.ppf(0.975, 2)
 

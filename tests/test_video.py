@@ -27,9 +27,9 @@ from qdcli.cli.app import _QdGroup
 from qdcli.cli.video import register
 from qdcli.config import BUTTONS
 from qdcli.errors import QdError
-from qdcli.run.trace import TraceRow, default_trace_path, read_trace, write_trace
-from qdcli.world.build import MAP_SOURCES_DIR
+from qdcli.run.loop.trace import TraceRow, default_trace_path, read_trace, write_trace
 from qdcli.world.engine import create_game
+from qdcli.world.map_build import MAP_SOURCES_DIR
 
 WAD = MAP_SOURCES_DIR / "shooting_practice.wad"
 FRAMESKIP = 3

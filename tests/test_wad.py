@@ -10,9 +10,9 @@ from typer.testing import CliRunner
 from qdcli.agent.weights import save_weights
 from qdcli.cli.app import app
 from qdcli.errors import QdError
-from qdcli.world.build import MAP_SOURCES_DIR, build_map
 from qdcli.world.engine import check_map, create_game
 from qdcli.world.engine_guard import engines_of
+from qdcli.world.map_build import MAP_SOURCES_DIR, build_map
 from qdcli.world.wad import check_map_lump, map_names, pack_wad, read_directory, read_wad
 
 QUICK = Path(__file__).resolve().parent.parent / "experiments" / "quick.toml"

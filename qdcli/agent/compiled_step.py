@@ -3,7 +3,7 @@ next action: step events, every module's reward, the episode tally, the features
 the ε-greedy choice with its tie break, and the Sarsa update.
 
 `learn_step(c, ...)` reads and updates the fields of `c` named in STEP_FIELDS (a numba
-structref: run/train_step.py adds the world's fields and makes the one call per step).
+structref: run/loop/compiled_steps.py adds the world's fields and makes the one call per step).
 Each part is the compiled function the Python API uses too (step_rules for
 `step_events` and `Module.reward`, encoder._encode for `FeatureEncoder.encode`,
 kernels for the agent's verbs), called in the order the Python training loop called

@@ -1,6 +1,6 @@
 """What happened in a step and what each module earns for it, in compiled code: the one
 implementation of `modules.step_events` and `Module.reward` (thin wrappers over these),
-which the compiled training step (run/train_step.py) calls as they are.
+which the compiled training step (run/loop/compiled_steps.py) calls as they are.
 
 A module's reward rule is one float64 row (`REWARD_COLUMNS`, built by
 `Module.reward_row`); its displacement circle one float64 row (centre x, centre y,

@@ -13,8 +13,8 @@ import pandas as pd
 
 from qdcli.config import MODULE_NAMES, Config
 from qdcli.errors import QdError
-from qdcli.run.logs import EPISODES, EVALS, read_run, run_files
-from qdcli.run.run_toml import has_run_toml, read_run_toml
+from qdcli.run.folder.logs import EPISODES, EVALS, read_run, run_files
+from qdcli.run.folder.run_toml import has_run_toml, read_run_toml
 
 ROTATION_METHODS = ("rotate", "finetune_rotate")
 

@@ -34,7 +34,7 @@ from qdcli.analysis import stats
 from qdcli.analysis.run_data import load_run, run_label
 from qdcli.config import MODULE_NAMES
 from qdcli.errors import QdError
-from qdcli.run.logs import EPISODES, EVALS, read_run
+from qdcli.run.folder.logs import EPISODES, EVALS, read_run
 
 FORMATS = ("table", "csv", "markdown")
 LAST_FRACTION = 0.10  # obey rates: the last 10% of each seed's training steps

@@ -24,7 +24,7 @@ import numpy as np
 
 from qdcli.atomic import publish, temp_beside, write_bytes
 from qdcli.errors import QdError
-from qdcli.run.trace import TraceRow, read_trace
+from qdcli.run.loop.trace import TraceRow, read_trace
 from qdcli.world.replay import replay, replay_frames  # noqa: F401 (replay_frames: API)
 
 VIDEO_EXTRA_MSG = "qd replay needs the video extra: pip install 'qdcli[video]'"

@@ -13,7 +13,7 @@ from qdcli.analysis import plots
 from qdcli.analysis.drawn import Drawn, PlotResult, write_drawn
 from qdcli.config import Config, DistanceGrid, load_config
 from qdcli.errors import QdError
-from qdcli.run.run_toml import has_run_toml, read_run_toml
+from qdcli.run.folder.run_toml import has_run_toml, read_run_toml
 
 
 def _weights_config(path: Path, config: Path | None) -> tuple[Config, str]:

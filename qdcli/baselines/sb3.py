@@ -33,9 +33,9 @@ import numpy as np
 from qdcli.agent.modules import StepEvents, explorer_module
 from qdcli.config import MODULE_NAMES, Config
 from qdcli.errors import QdError
-from qdcli.run.episode import EpisodeTally
-from qdcli.run.logs import EPISODES, EVALS, log_path, seed_dir, write_log
-from qdcli.run.plan import RunPlan
+from qdcli.run.folder.logs import EPISODES, EVALS, log_path, seed_dir, write_log
+from qdcli.run.loop.episode import EpisodeTally
+from qdcli.run.planning.plan import RunPlan
 
 ALGOS = ("ppo", "dqn")
 OBS_TYPES = ("features", "rgb")

@@ -12,8 +12,8 @@ import typer
 
 from qdcli.cli.options import Options, shared_options
 from qdcli.errors import QdError
-from qdcli.run.plan import default_run_name, seeds_from
-from qdcli.run.run_toml import prepare_run_dir
+from qdcli.run.planning.plan import default_run_name, seeds_from
+from qdcli.run.planning.run_dir import prepare_run_dir
 
 
 @shared_options(

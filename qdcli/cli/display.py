@@ -15,7 +15,7 @@ from rich.live import Live
 from rich.table import Table
 
 from qdcli.errors import QdError
-from qdcli.run.progress import Progress
+from qdcli.run.loop.progress import Progress
 
 
 class _Row:

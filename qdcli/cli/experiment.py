@@ -1,7 +1,7 @@
 """`qd experiment run | status FILE.toml` (a whole grid) and `qd bench [--workers 1,2]`.
 
-Only parsing and printing: the grid logic is in qdcli.run.grid, its runs go through
-cli/plan.py like a single command's, figures and tables come from qdcli.analysis.
+Only parsing and printing: the grid logic is in qdcli.run.planning.grid, its runs go through
+cli/launch.py like a single command's, figures and tables come from qdcli.analysis.
 """
 
 from __future__ import annotations
@@ -15,14 +15,14 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from qdcli.cli.launch import PlanRow, console, print_plan, run_with_display
 from qdcli.cli.options import Options, resume_command, shared_options
-from qdcli.cli.plan import PlanRow, console, print_plan, run_with_display
 from qdcli.config import DEFAULT_CONFIG
 from qdcli.errors import QdError
-from qdcli.run.backends import check_backend
-from qdcli.run.grid import Grid, Overrides, grid_run_dirs, grid_status, plan_grid, run_grid
-from qdcli.run.plan import RunPlan
-from qdcli.run.speed import training_speed
+from qdcli.run.bench.speed import training_speed
+from qdcli.run.planning.grid import Grid, Overrides, grid_run_dirs, grid_status, plan_grid, run_grid
+from qdcli.run.planning.plan import RunPlan
+from qdcli.run.workers.backends import check_backend
 
 experiment_app = typer.Typer(
     no_args_is_help=True, help="Run a whole experiment grid (the experiment section of a config)."
@@ -203,7 +203,7 @@ def bench(
     aggregate steps/s and efficiency over that many pinned worker processes.
     """
     from qdcli.config import load_config
-    from qdcli.run.bench import measure_eval_offload, parse_workers, run_bench, run_scaling
+    from qdcli.run.bench.bench import measure_eval_offload, parse_workers, run_bench, run_scaling
 
     cfg = load_config(config)
     if map_name not in cfg.maps:

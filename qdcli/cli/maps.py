@@ -11,7 +11,7 @@ from rich.table import Table
 
 from qdcli.config import DEFAULT_CONFIG, MAP_NAMES
 from qdcli.errors import QdError
-from qdcli.world import build as maps
+from qdcli.world import map_build as maps
 from qdcli.world.engine import check_map
 
 maps_app = typer.Typer(no_args_is_help=True, help="Build, list, draw and check the maps.")

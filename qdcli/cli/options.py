@@ -20,7 +20,7 @@ import typer
 from qdcli.config import DEFAULT_CONFIG, Config, load_config, override, parse_set
 from qdcli.data import config_names
 from qdcli.errors import QdError
-from qdcli.run.plan import budget_overrides
+from qdcli.run.planning.plan import budget_overrides
 
 
 @dataclass(frozen=True)

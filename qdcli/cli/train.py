@@ -1,5 +1,5 @@
 """`qd pretrain | train | rotate | finetune | evaluate`: parse options, plan, print the
-plan, run (cli/plan.py). The shared options are declared once, in cli/options.py."""
+plan, run (cli/launch.py). The shared options are declared once, in cli/options.py."""
 
 from __future__ import annotations
 
@@ -10,13 +10,14 @@ from typing import Annotated
 
 import typer
 
+from qdcli.cli.launch import PlanRow, check, print_plan, run_with_display
 from qdcli.cli.options import TRAINING, Options, resume_command, shared_options
-from qdcli.cli.plan import PlanRow, check, print_plan, run_with_display
 from qdcli.config import MAP_NAMES, MODULE_NAMES, Config, parse_score_rule
 from qdcli.errors import QdError
-from qdcli.run.backends import check_backend
-from qdcli.run.logs import read_run
-from qdcli.run.plan import (
+from qdcli.run.bench.speed import training_speed
+from qdcli.run.folder.logs import read_run
+from qdcli.run.folder.run_toml import read_run_toml
+from qdcli.run.planning.plan import (
     RunPlan,
     custom_map,
     default_run_name,
@@ -28,8 +29,7 @@ from qdcli.run.plan import (
     plan_training,
     seeds_from,
 )
-from qdcli.run.run_toml import read_run_toml
-from qdcli.run.speed import training_speed
+from qdcli.run.workers.backends import check_backend
 
 
 def _eval_episode_steps(cfg: Config) -> int:
@@ -255,7 +255,7 @@ def evaluate(
 def _render_recordings(folder: Path) -> None:
     """Each recorded demo as an MP4 beside it (qd replay does the same one at a time)."""
     from qdcli.analysis import video
-    from qdcli.run.trace import default_trace_path
+    from qdcli.run.loop.trace import default_trace_path
 
     demos = sorted(folder.glob("*.lmp"))
     try:

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from qdcli.errors import QdError
-from qdcli.run.trace import default_trace_path
+from qdcli.run.loop.trace import default_trace_path
 
 
 def replay(

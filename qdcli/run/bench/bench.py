@@ -34,7 +34,7 @@ from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modules import build_modules, features_of
 from qdcli.config import MODULE_NAMES, Config
 from qdcli.errors import QdError
-from qdcli.run.train_step import CompiledSteps, engine_step
+from qdcli.run.loop.compiled_steps import CompiledSteps, engine_step
 from qdcli.world import engine
 from qdcli.world.session import GameSession, resolve_wad
 
@@ -113,7 +113,7 @@ STAGES = ("engine", "read", "step")
 def bench_stages(cfg: Config, map_name: str, steps: int, core: int) -> dict[str, float]:
     """Median µs per step of each stage of a training step (STAGES), on all five
     modules with the training phase's learning and exploration rates at step 0."""
-    from qdcli.run.plan import method_phases
+    from qdcli.run.planning.plan import method_phases
 
     phase = method_phases(cfg, "train")[0]
     modules = build_modules(cfg.modules, phase.modules, cfg.game.fov, phase.bias)
@@ -218,9 +218,9 @@ def _train_and_replay(cfg: Config, map_name: str, steps: int, core: int) -> tupl
 
 def _train(cfg: Config, map_name: str, steps: int, core: int, session_class):
     """(training steps/s, the session) of one seed of `qd train` on `map_name`."""
-    from qdcli.run.plan import method_phases
-    from qdcli.run.seed_loop import run_seed
-    from qdcli.run.tasks import SeedTask
+    from qdcli.run.loop.seed_loop import run_seed
+    from qdcli.run.loop.tasks import SeedTask
+    from qdcli.run.planning.plan import method_phases
 
     cfg = replace(cfg, checkpoint_every=10**9)
     phase = replace(method_phases(cfg, "train")[0], maps=(map_name,), steps=steps)
@@ -381,10 +381,10 @@ def measure_eval_offload(cfg: Config, steps: int, eval_every: int, eval_episodes
     """Wall time of one eval-heavy seed (`qd train`, evaluation on validation every
     `eval_every` steps) with its evaluations inline, then on one spare worker
     (eval_pool.py); engine start-up included, since offloading starts a second engine."""
-    from qdcli.run.cores import core_slot
-    from qdcli.run.plan import method_phases
-    from qdcli.run.seed_loop import run_seed
-    from qdcli.run.tasks import SeedTask
+    from qdcli.run.loop.seed_loop import run_seed
+    from qdcli.run.loop.tasks import SeedTask
+    from qdcli.run.machine.cores import core_slot
+    from qdcli.run.planning.plan import method_phases
 
     if len(os.sched_getaffinity(0)) < 2:
         raise QdError("bench: evaluation offloading needs 2 cores")

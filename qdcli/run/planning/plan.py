@@ -19,10 +19,10 @@ from pathlib import Path
 from qdcli.agent.weights import check_compatible, load_weights
 from qdcli.config import MODULE_NAMES, Config, MapConfig, ScoreRule
 from qdcli.errors import QdError
-from qdcli.run.evaluation import check_eval_task
-from qdcli.run.logs import seed_dir
-from qdcli.run.run_toml import read_run_toml
-from qdcli.run.tasks import EvalTask, Phase, SeedTask, Task, evals_due, task_work
+from qdcli.run.folder.logs import seed_dir
+from qdcli.run.folder.run_toml import read_run_toml
+from qdcli.run.loop.evaluation import check_eval_task
+from qdcli.run.loop.tasks import EvalTask, Phase, SeedTask, Task, evals_due, task_work
 from qdcli.world.session import resolve_wad
 from qdcli.world.wad import check_map_lump
 

@@ -33,14 +33,20 @@ from qdcli.agent.weights import (
 from qdcli.agent.weights import save_weights as write_weights_file
 from qdcli.config import MODULE_NAMES
 from qdcli.errors import EngineCrash, QdError
-from qdcli.run.checkpoint import Checkpoint, checkpoint_path, load_checkpoint, save_checkpoint
-from qdcli.run.episode import EpisodeTally
-from qdcli.run.eval_pool import EvalPool, evaluate_point
-from qdcli.run.evaluation import SessionFactory, frozen_agent, run_evaluation
-from qdcli.run.events import append_event
-from qdcli.run.logs import EPISODES, EVALS, log_path, read_log, seed_dir, write_log
-from qdcli.run.progress import Progress, ProgressFn
-from qdcli.run.tasks import (
+from qdcli.run.folder.checkpoint import (
+    Checkpoint,
+    checkpoint_path,
+    load_checkpoint,
+    save_checkpoint,
+)
+from qdcli.run.folder.event_log import append_event
+from qdcli.run.folder.logs import EPISODES, EVALS, log_path, read_log, seed_dir, write_log
+from qdcli.run.loop.compiled_steps import CompiledSteps, engine_step
+from qdcli.run.loop.episode import EpisodeTally
+from qdcli.run.loop.eval_pool import EvalPool, evaluate_point
+from qdcli.run.loop.evaluation import SessionFactory, frozen_agent, run_evaluation
+from qdcli.run.loop.progress import Progress, ProgressFn
+from qdcli.run.loop.tasks import (
     EvalTask,
     Phase,
     SeedTask,
@@ -48,7 +54,6 @@ from qdcli.run.tasks import (
     map_for_episode,
     total_steps,
 )
-from qdcli.run.train_step import CompiledSteps, engine_step
 from qdcli.world.session import GameSession, episode_seed
 
 MAX_ENGINE_RESTARTS = 3

@@ -18,9 +18,11 @@ from pathlib import Path
 
 from qdcli.config import Config, ExperimentConfig, ExperimentRun, load_config, override
 from qdcli.errors import QdError
-from qdcli.run.checkpoint import checkpoint_path, load_checkpoint
-from qdcli.run.logs import EVALS, log_path, seed_dir
-from qdcli.run.plan import (
+from qdcli.run.folder.checkpoint import checkpoint_path, load_checkpoint
+from qdcli.run.folder.logs import EVALS, log_path, seed_dir
+from qdcli.run.folder.run_toml import has_run_toml, read_run_toml
+from qdcli.run.loop.tasks import evals_due
+from qdcli.run.planning.plan import (
     PlanCost,
     RunPlan,
     budget_overrides,
@@ -29,8 +31,6 @@ from qdcli.run.plan import (
     plan_evaluation,
     plan_training,
 )
-from qdcli.run.run_toml import has_run_toml, read_run_toml
-from qdcli.run.tasks import evals_due
 
 SEED_STATES = ("done", "running", "missing")
 

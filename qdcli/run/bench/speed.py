@@ -60,8 +60,8 @@ def measure(cfg: Config) -> float:
     """Steps/s of `qd train`'s loop on MEASURE_MAP for MEASURE_STEPS steps, on the first
     core this process may use; the process's core set is restored afterwards (the
     engine pins the process that starts it)."""
-    from qdcli.run.backends import available_cores
-    from qdcli.run.bench import bench_training
+    from qdcli.run.bench.bench import bench_training
+    from qdcli.run.workers.backends import available_cores
 
     cores = os.sched_getaffinity(0)
     try:

@@ -45,13 +45,10 @@ started (or resumed) it.
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import functools
 import multiprocessing as mp
 import os
 import queue
-import signal
 import socket
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -60,15 +57,16 @@ from dataclasses import replace
 from pathlib import Path
 
 from qdcli.errors import QdError
-from qdcli.run.checkpoint import checkpoint_path, load_checkpoint
-from qdcli.run.cores import available_cores, core_slot, pin_for_life
-from qdcli.run.eval_pool import share_spare_workers
-from qdcli.run.events import append_event
-from qdcli.run.logs import seed_dir
-from qdcli.run.progress import Progress
-from qdcli.run.seed_loop import run_seed
-from qdcli.run.ship import folder_files, input_files, seed_key, staged, write_files
-from qdcli.run.tasks import EvalTask, SeedTask, with_core
+from qdcli.run.folder.checkpoint import checkpoint_path, load_checkpoint
+from qdcli.run.folder.event_log import append_event
+from qdcli.run.folder.logs import seed_dir
+from qdcli.run.loop.eval_pool import share_spare_workers
+from qdcli.run.loop.progress import Progress
+from qdcli.run.loop.seed_loop import run_seed
+from qdcli.run.loop.tasks import EvalTask, SeedTask, with_core
+from qdcli.run.machine.cores import available_cores, core_slot, pin_for_life
+from qdcli.run.machine.processes import die_with_parent, prepare_worker_process
+from qdcli.run.workers.ship import folder_files, input_files, seed_key, staged, write_files
 from qdcli.world.engine_guard import reap_orphan_engines
 
 BACKENDS = ("local", "ray")
@@ -77,7 +75,6 @@ MAX_WORKER_RETRIES = 3  # ray: reruns of a task whose worker died
 RAY_MISSING = "--backend ray needs the ray extra: pip install 'qdcli[ray]'"
 
 Task = SeedTask | EvalTask
-_PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 _worker_core: int | None = None  # a pool worker's core slot, held for its life
 _worker_progress = None
@@ -127,28 +124,6 @@ def _run_one(task: Task, core: int | None, progress) -> None:
     prepare_worker_process()
     _note_start(task, core)
     run_seed(with_core(task, core), progress)
-
-
-def prepare_worker_process() -> None:
-    """Before this worker starts engines: no file descriptor of the worker is
-    inherited by them. A pool worker's liveness pipe and a Ray worker's sockets would
-    otherwise stay open in an engine, and the pool (or raylet) would not notice the
-    worker's death until the engine's. Engines left by dead workers are reaped."""
-    for name in os.listdir("/proc/self/fd"):
-        fd = int(name)
-        if fd > 2:
-            with contextlib.suppress(OSError):
-                os.set_inheritable(fd, False)
-    reap_orphan_engines()
-
-
-def die_with_parent(parent: int) -> None:
-    """SIGKILL this worker as soon as its parent (the qd process) dies: an orphaned
-    worker would train on with nobody to report to, then hang. Linux only."""
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-    if os.getppid() != parent:  # it died before the line above
-        os._exit(1)
 
 
 def _note_start(task: Task, core: int | None) -> None:

@@ -12,12 +12,12 @@ from rich.console import Console
 from rich.table import Table
 
 from qdcli.cli.display import RunDisplay
-from qdcli.run.backends import available_cores
-from qdcli.run.execute import execute
-from qdcli.run.lock import hold_run_lock
-from qdcli.run.plan import PlanCost, RunPlan, check_plan
-from qdcli.run.run_toml import check_run_dir
-from qdcli.run.speed import Speed
+from qdcli.run.bench.speed import Speed
+from qdcli.run.folder.lock import hold_run_lock
+from qdcli.run.planning.plan import PlanCost, RunPlan, check_plan
+from qdcli.run.planning.run_dir import check_run_dir
+from qdcli.run.workers.backends import available_cores
+from qdcli.run.workers.execute import execute
 
 
 @dataclass(frozen=True)

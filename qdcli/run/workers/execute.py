@@ -3,10 +3,10 @@ evaluate, experiment run) turns a `RunPlan` into results on disk."""
 
 from __future__ import annotations
 
-from qdcli.run.backends import check_backend, run_tasks
-from qdcli.run.plan import RunPlan, check_plan
-from qdcli.run.progress import ProgressFn
-from qdcli.run.run_toml import prepare_run_dir
+from qdcli.run.loop.progress import ProgressFn
+from qdcli.run.planning.plan import RunPlan, check_plan
+from qdcli.run.planning.run_dir import prepare_run_dir
+from qdcli.run.workers.backends import check_backend, run_tasks
 
 
 def execute(

@@ -30,9 +30,10 @@ from dataclasses import replace
 from qdcli.agent.modules import Module
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.errors import EngineCrash
-from qdcli.run.cores import machine_cores, pin_for_life
-from qdcli.run.evaluation import EvalPoint, eval_rng, evaluate_agent
-from qdcli.run.tasks import Phase, SeedTask
+from qdcli.run.loop.evaluation import EvalPoint, eval_rng, evaluate_agent
+from qdcli.run.loop.tasks import Phase, SeedTask
+from qdcli.run.machine.cores import machine_cores, pin_for_life
+from qdcli.run.machine.processes import die_with_parent, prepare_worker_process
 from qdcli.world.session import GameSession
 
 SessionFor = Callable[[str], GameSession]
@@ -73,7 +74,6 @@ _core: int | None = None  # this evaluator's core slot (None: every slot taken, 
 def _init_evaluator(parent: int, cores: list[int]) -> None:
     """cores: the seed process's own before it pinned itself (it inherits one core)."""
     global _core
-    from qdcli.run.backends import die_with_parent, prepare_worker_process  # imports us
 
     die_with_parent(parent)
     _core = pin_for_life(cores)

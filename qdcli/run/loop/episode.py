@@ -16,8 +16,8 @@ from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modules import Module, StepEvents, explorer_module, features_of, step_events
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.config import MapConfig
-from qdcli.run.trace import TraceRow, default_trace_path, write_trace
-from qdcli.run.train_step import CompiledSteps, engine_step
+from qdcli.run.loop.compiled_steps import CompiledSteps, engine_step
+from qdcli.run.loop.trace import TraceRow, default_trace_path, write_trace
 from qdcli.world.session import GameSession, resolve_wad
 
 TICRATE = 35  # engine tics per second

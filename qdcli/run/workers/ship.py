@@ -29,9 +29,9 @@ from dataclasses import replace
 from pathlib import Path
 
 from qdcli.atomic import write_bytes
-from qdcli.run.checkpoint import FILE_NAME
-from qdcli.run.logs import seed_dir
-from qdcli.run.tasks import EvalTask, SeedTask
+from qdcli.run.folder.checkpoint import FILE_NAME
+from qdcli.run.folder.logs import seed_dir
+from qdcli.run.loop.tasks import EvalTask, SeedTask
 
 STAGING_ENV = "QD_STAGING_DIR"
 CHECKPOINT = FILE_NAME

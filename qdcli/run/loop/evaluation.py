@@ -18,11 +18,11 @@ from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modules import Module
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.config import Config
-from qdcli.run.episode import play_episode
-from qdcli.run.logs import EVALS, log_path, write_log
-from qdcli.run.progress import Progress, ProgressFn
-from qdcli.run.tasks import EvalTask
-from qdcli.run.train_step import CompiledSteps
+from qdcli.run.folder.logs import EVALS, log_path, write_log
+from qdcli.run.loop.compiled_steps import CompiledSteps
+from qdcli.run.loop.episode import play_episode
+from qdcli.run.loop.progress import Progress, ProgressFn
+from qdcli.run.loop.tasks import EvalTask
 from qdcli.world.session import GameSession, episode_seed
 
 SessionFactory = Callable[..., GameSession]  # GameSession.from_config's signature

@@ -1,0 +1,198 @@
+"""Building each section of a config (game, agent, modules, maps, methods,
+evaluation) from its checked table."""
+
+from __future__ import annotations
+
+import math
+
+from qdcli.config.checking import _LUMP_NAME, RESOLUTIONS, _show, _Table
+from qdcli.config.schema import (
+    ARBITRATORS,
+    BINARY_BUTTONS,
+    GRID_TYPES,
+    IGNORE_OPS,
+    IGNORE_VARIABLES,
+    AgentConfig,
+    DistanceGrid,
+    EvalConfig,
+    GameConfig,
+    IgnoreRule,
+    MapConfig,
+    MethodConfig,
+    ModuleConfig,
+    ObjectGrid,
+    RewardConfig,
+    Schedule,
+    ScoreRule,
+)
+from qdcli.errors import QdError
+from qdcli.observation import END_REASONS, KIND_BY_CONFIG_NAME
+
+
+def _game(t: _Table) -> GameConfig:
+    t.only("actions", "frameskip", "resolution", "episode_start_time", "fov")
+    return GameConfig(
+        actions=t.strings("actions", choices=BINARY_BUTTONS, what="action", nonempty=True),
+        frameskip=t.integer("frameskip", lo=1),
+        resolution=t.string("resolution", choices=RESOLUTIONS, what="resolution"),
+        episode_start_time=t.integer("episode_start_time", lo=0),
+        fov=t.number("fov", above=0, below=180),
+    )
+
+
+def _agent(t: _Table) -> AgentConfig:
+    t.only("gamma", "init_weight", "normalize_alpha", "arbitrator")
+    return AgentConfig(
+        gamma=t.number("gamma", lo=0, hi=1),
+        init_weight=t.number("init_weight"),
+        normalize_alpha=t.boolean("normalize_alpha"),
+        arbitrator=t.string("arbitrator", choices=ARBITRATORS, what="arbitrator"),
+    )
+
+
+def _grid(t: _Table) -> ObjectGrid | DistanceGrid:
+    grid_type = t.string("type", choices=GRID_TYPES, what="grid type")
+    if grid_type == "object":
+        t.only("type", "kinds", "max_r", "n_dist", "n_angle")
+        return ObjectGrid(
+            kinds=t.strings(
+                "kinds", choices=tuple(KIND_BY_CONFIG_NAME), what="kind", nonempty=True
+            ),
+            max_r=t.number("max_r", above=0),
+            n_dist=t.integer("n_dist", lo=1),
+            n_angle=t.integer("n_angle", lo=1),
+        )
+    t.only("type", "rays", "row", "bins", "max_dist")
+    return DistanceGrid(
+        rays=t.integer("rays", lo=1),
+        row=t.number("row", lo=0, hi=1),
+        bins=t.integer("bins", lo=1),
+        max_dist=t.number("max_dist", above=0),
+    )
+
+
+def _ignore_rule(t: _Table, module_kinds: tuple[str, ...]) -> IgnoreRule:
+    t.only("variable", "op", "threshold", "kinds")
+    return IgnoreRule(
+        variable=t.string("variable", choices=IGNORE_VARIABLES, what="variable"),
+        op=t.string("op", choices=IGNORE_OPS, what="op"),
+        threshold=t.number("threshold"),
+        # Only kinds the module sees can be hidden from it; [] = all of them.
+        kinds=t.strings("kinds", choices=module_kinds, what="kind for this module"),
+    )
+
+
+def _reward(t: _Table) -> RewardConfig:
+    t.only(*RewardConfig.__dataclass_fields__)
+    d = RewardConfig()
+    # Penalties are positive numbers that get subtracted: a negative one is a sign slip.
+    return RewardConfig(
+        pickup=t.number("pickup", default=d.pickup),
+        kill=t.number("kill", default=d.kill),
+        shot=t.number("shot", lo=0, default=d.shot),
+        living=t.number("living", lo=0, default=d.living),
+        circle_radius=t.number("circle_radius", lo=0, default=d.circle_radius),
+        circle_scale=t.number("circle_scale", above=0, default=d.circle_scale),
+        bump_threshold=t.number("bump_threshold", lo=0, default=d.bump_threshold),
+        bump_penalty=t.number("bump_penalty", lo=0, default=d.bump_penalty),
+    )
+
+
+def _module(t: _Table, name: str) -> ModuleConfig:
+    t.only("grid", "ignore", "reward")
+    grid = _grid(t.table("grid"))
+    kinds = grid.kinds if isinstance(grid, ObjectGrid) else ()
+    ignore = tuple(_ignore_rule(rule, kinds) for rule in t.tables("ignore"))
+    if ignore and isinstance(grid, DistanceGrid):
+        t.fail("ignore", "a distance-grid module sees no objects, so it takes no ignore rules")
+    return ModuleConfig(name=name, grid=grid, ignore=ignore, reward=_reward(t.table("reward", {})))
+
+
+def _score(t: _Table) -> ScoreRule:
+    t.only(*ScoreRule.__dataclass_fields__)
+    return ScoreRule(**{k: t.number(k, default=0.0) for k in ScoreRule.__dataclass_fields__})
+
+
+def parse_score_rule(text: str) -> ScoreRule:
+    """`--score kills=100,items=10,shots=-10,survival=1`: a ScoreRule from `term=weight`
+    pairs (terms not named weigh 0). Raises QdError naming the bad part."""
+    weights: dict[str, float] = {}
+    for part in (p.strip() for p in text.split(",")):
+        name, sep, value = part.partition("=")
+        name = name.strip()
+        if not sep or name not in ScoreRule.__dataclass_fields__:
+            terms = ", ".join(ScoreRule.__dataclass_fields__)
+            raise QdError(f"--score: {part!r} is not TERM=WEIGHT with TERM one of {terms}")
+        try:
+            weight = float(value)
+        except ValueError:
+            raise QdError(f"--score: {name}: {value.strip()!r} is not a number") from None
+        if not math.isfinite(weight):
+            raise QdError(f"--score: {name}: must be finite, got {value.strip()}")
+        if name in weights:
+            raise QdError(f"--score: {name} given twice")
+        weights[name] = weight
+    return ScoreRule(**weights)
+
+
+def _map(t: _Table, name: str) -> MapConfig:
+    t.only("wad", "lump", "timeout", "ends_on", "score", "purpose")
+    wad = t.string("wad")
+    if not wad:
+        t.fail("wad", "must be a path to a .wad file, got ''")
+    lump = t.string("lump")
+    if not _LUMP_NAME.fullmatch(lump):
+        t.fail("lump", f"must be a WAD lump name (1-8 letters, digits or _), got {lump!r}")
+    return MapConfig(
+        name=name,
+        wad=wad,
+        lump=lump,
+        timeout=t.integer("timeout", lo=1),
+        ends_on=t.strings("ends_on", choices=END_REASONS, what="end reason", nonempty=True),
+        score=_score(t.table("score", {})),
+        purpose=t.string("purpose", default=""),
+    )
+
+
+def _schedule(t: _Table, method_steps: int) -> Schedule:
+    t.only("start", "end", "steps")
+    start = t.number("start", lo=0, hi=1)
+    end = t.number("end", lo=0, hi=1)
+    if end > start:
+        t.fail("end", f"must be <= start ({_show(start)}): schedules only anneal, got {_show(end)}")
+    # Omitted = anneal over the whole method (the thesis's alpha schedules).
+    steps = t.integer("steps", lo=0, default=method_steps)
+    if steps > method_steps:
+        t.fail("steps", f"must be <= the method's steps ({method_steps}), got {steps}")
+    return Schedule(start=start, end=end, steps=steps)
+
+
+def _method(t: _Table, name: str, map_names: tuple[str, ...]) -> MethodConfig:
+    t.only("maps", "episodes_per_map", "steps", "alpha", "epsilon", "bias")
+    maps = t.strings("maps", choices=map_names, what="map")
+    if not maps and name != "pretrain":
+        t.fail("maps", "must name at least one map (only pretrain may leave it empty)")
+    episodes_per_map = t.integer("episodes_per_map", lo=0, default=0)
+    if len(maps) > 1 and episodes_per_map < 1:
+        t.fail("episodes_per_map", f"must be >= 1 to rotate through {len(maps)} maps, got 0")
+    steps = t.integer("steps", lo=0)
+    return MethodConfig(
+        name=name,
+        maps=maps,
+        episodes_per_map=episodes_per_map,
+        steps=steps,
+        alpha=_schedule(t.table("alpha"), steps),
+        epsilon=_schedule(t.table("epsilon"), steps),
+        bias=t.boolean("bias"),
+    )
+
+
+def _evaluation(t: _Table, map_names: tuple[str, ...]) -> EvalConfig:
+    t.only("map", "every", "episodes", "epsilon", "pretrained_only_episodes")
+    return EvalConfig(
+        map=t.string("map", choices=map_names, what="map"),
+        every=t.integer("every", lo=0),  # 0: only before and after training
+        episodes=t.integer("episodes", lo=0),
+        epsilon=t.number("epsilon", lo=0, hi=1),
+        pretrained_only_episodes=t.integer("pretrained_only_episodes", lo=0),
+    )

@@ -1,0 +1,1 @@
+"""`qd bench` and the training speed behind every time estimate."""

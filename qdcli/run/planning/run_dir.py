@@ -1,0 +1,90 @@
+"""A plan's run folder: refused when it exists (unless resuming) or when the run to
+resume is not this plan's, and created with its run.toml."""
+
+from __future__ import annotations
+
+import shlex
+import time
+from pathlib import Path
+
+from qdcli.errors import QdError
+from qdcli.run.folder.lock import claim_new_run_dir, hold_run_lock
+from qdcli.run.folder.run_toml import (
+    RunToml,
+    git_commit,
+    has_run_toml,
+    package_versions,
+    read_run_toml,
+    stored_form,
+    write_run_toml,
+)
+from qdcli.run.planning.plan import RunPlan
+
+
+def check_run_dir(plan: RunPlan, *, resume: bool) -> None:
+    """Refuse an existing run folder (unless resuming), or a run to resume that is not
+    this plan's: a different method, seeds, modules, --from run or config. Takes no
+    lock (a --dry-run calls it too); `prepare_run_dir` checks again under the lock."""
+    if plan.run_dir.exists() and not resume:
+        raise QdError(
+            f"{plan.run_dir}: run already exists (use --resume to continue it, "
+            "or --name for a new run)"
+        )
+    if resume:
+        if not has_run_toml(plan.run_dir):
+            raise QdError(f"{plan.run_dir}: no run to resume (no run.toml)")
+        stored = read_run_toml(plan.run_dir)
+        difference = run_difference(stored, plan)
+        if difference:
+            started = stored.run.get("command")
+            how = f"; it was started as: {started}" if started else ""
+            raise QdError(f"{plan.run_dir}: cannot resume with other options: {difference}{how}")
+
+
+def run_difference(stored: RunToml, plan: RunPlan) -> str | None:
+    """Why `plan` is not the run `stored` describes, or None: first what defines a run
+    besides its config (the method, the seeds and the plan's facts: pretrain's modules,
+    finetune's --from run, an evaluation's weights and map), then the config."""
+    identity = {"method": plan.method, "seeds": plan.seeds, **plan.meta}
+    for key, now in identity.items():
+        was = stored.run.get(key)
+        if key in ("from", "weights") and isinstance(was, str) and isinstance(now, str):
+            was, now = str(Path(was).resolve()), str(Path(now).resolve())
+        if was != now:
+            return f"{key} (run: {was!r}, now: {now!r})"
+    found = _first_difference(stored.stored_config, stored_form(plan.config))
+    return f"config {found}" if found else None
+
+
+def _first_difference(stored: object, now: object, key: str = "") -> str | None:
+    """The first dotted key where two TOML-shaped values differ, with both values."""
+    if isinstance(stored, dict) and isinstance(now, dict):
+        for k in (*stored, *(k for k in now if k not in stored)):
+            found = _first_difference(stored.get(k), now.get(k), f"{key}.{k}" if key else k)
+            if found:
+                return found
+        return None
+    return None if stored == now else f"{key} (run: {stored!r}, now: {now!r})"
+
+
+def prepare_run_dir(plan: RunPlan, *, resume: bool, argv: list[str]) -> None:
+    """Create `results/<run>/run.toml`, or check it on --resume. Never overwrites."""
+    if resume:
+        if not has_run_toml(plan.run_dir):
+            raise QdError(f"{plan.run_dir}: no run to resume (no run.toml)")
+        hold_run_lock(plan.run_dir, argv)  # one writer per run (lock.py)
+        check_run_dir(plan, resume=True)
+        return
+    claim_new_run_dir(plan.run_dir, argv)
+    run = {
+        "name": plan.run_dir.name,
+        "method": plan.method,
+        "seeds": [t.seed for t in plan.tasks],
+        "command": shlex.join(argv),
+        "config_file": str(plan.config.source),
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "git_commit": git_commit(),
+        "versions": package_versions(),
+        **plan.meta,
+    }
+    write_run_toml(plan.run_dir, run, plan.config)
