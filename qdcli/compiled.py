@@ -27,6 +27,8 @@ from numba.core.caching import FunctionCache
 KERNEL_SOURCES = (
     "compiled.py", "agent/kernels.py", "agent/encoder.py", "agent/step_rules.py",
     "agent/compiled_step.py", "world/engine_state.py", "run/loop/compiled_steps.py",
+    # tables the kernels bake in as constants
+    "observation.py", "step_events.py",
 )  # fmt: skip
 
 

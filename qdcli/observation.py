@@ -12,34 +12,95 @@ from enum import IntEnum
 import numpy as np
 
 
-class Kind(IntEnum):
-    """Object classes the agent can tell apart. OTHER is never seen by any module."""
+@dataclass(frozen=True)
+class ObjectKind:
+    """A kind of object a module can see: the engine actor classes that are it, and the
+    step event its pickup counts as (None: not an item)."""
 
-    OTHER = 0
-    MEDIKIT = 1
-    SHELL = 2
-    SHELLBOX = 3
-    GREEN_ARMOR = 4
-    BLUE_ARMOR = 5
-    IMP = 6
+    name: str  # as configs name it (a module's grid.kinds)
+    actors: tuple[str, ...]  # engine actor class names (the labels buffer's object_name)
+    pickup: str | None = None  # the step event taking one counts as (agent/step_events.py)
 
+
+# Every kind an agent can tell apart: what our maps and ViZDoom's stock scenarios place
+# (docs/extending.md). Our maps use subclasses QdShell/QdShellBox so that the map's "all
+# items taken" ticker can count them (docs/engine.md); stock names are kept so that
+# users' own WADs work too. Dead monsters are renamed "Dead<Name>" and are no kind.
+# A new kind is one row here; codes follow the rows (0 is OTHER, never seen).
+OBJECT_KINDS: tuple[ObjectKind, ...] = (
+    ObjectKind("medikit", ("Medikit",), pickup="pickups_health"),
+    ObjectKind("shell", ("Shell", "QdShell"), pickup="pickups_ammo"),
+    ObjectKind("shellbox", ("ShellBox", "QdShellBox"), pickup="pickups_ammo"),
+    ObjectKind("green_armor", ("GreenArmor",), pickup="pickups_armor"),
+    ObjectKind("blue_armor", ("BlueArmor",), pickup="pickups_armor"),
+    ObjectKind("imp", ("DoomImp", "PassiveImp")),
+    # Projectiles are labelled actors too (a fireball on its way is in the labels buffer).
+    ObjectKind("imp_fireball", ("DoomImpBall",)),
+    ObjectKind(
+        "monster_projectile",
+        (
+            "CacodemonBall",
+            "BaronBall",
+            "ArachnotronPlasma",
+            "RevenantTracer",
+            "FatShot",
+            "Rocket",
+            "PlasmaBall",
+            "BFGBall",
+        ),
+    ),  # fmt: skip
+    ObjectKind("zombie", ("ZombieMan", "ShotgunGuy", "ChaingunGuy", "WolfensteinSS")),
+    ObjectKind("demon", ("Demon", "Spectre")),
+    ObjectKind("flyer", ("LostSoul", "Cacodemon", "PainElemental")),
+    ObjectKind(
+        "big_monster",
+        (
+            "HellKnight",
+            "BaronOfHell",
+            "Arachnotron",
+            "Revenant",
+            "Fatso",
+            "Archvile",
+            "SpiderMastermind",
+            "Cyberdemon",
+        ),
+    ),  # fmt: skip
+    ObjectKind("health_bonus", ("Stimpack", "HealthBonus", "Soulsphere", "Megasphere")),
+    ObjectKind("armor_bonus", ("ArmorBonus",)),
+    ObjectKind(
+        "other_ammo", ("Clip", "ClipBox", "RocketAmmo", "RocketBox", "Cell", "CellPack", "Backpack")
+    ),  # fmt: skip
+    ObjectKind(
+        "weapon",
+        (
+            "Shotgun",
+            "SuperShotgun",
+            "Chaingun",
+            "RocketLauncher",
+            "PlasmaRifle",
+            "BFG9000",
+            "Chainsaw",
+            "Pistol",
+        ),
+    ),  # fmt: skip
+    ObjectKind("poison", ("Poison",)),  # health_gathering_supreme's vials (a custom actor)
+)
+
+Kind = IntEnum("Kind", {"OTHER": 0, **{k.name.upper(): i for i, k in enumerate(OBJECT_KINDS, 1)}})
+Kind.__doc__ = "Object kinds by code (OBJECT_KINDS order from 1; OTHER = 0 is never seen)."
 
 # Config files name kinds in lower case ("green_armor").
-KIND_BY_CONFIG_NAME: dict[str, Kind] = {k.name.lower(): k for k in Kind if k is not Kind.OTHER}
+KIND_BY_CONFIG_NAME: dict[str, Kind] = {k.name: Kind[k.name.upper()] for k in OBJECT_KINDS}
 
-# Engine actor names -> Kind. Our maps use subclasses QdShell/QdShellBox so that the
-# map's "all items taken" ticker can count them (docs/engine.md); stock names are kept so
-# that users' own WADs work too. Dead monsters are renamed "Dead<Name>" -> OTHER.
+# Engine actor names -> Kind.
 KIND_BY_ACTOR: dict[str, Kind] = {
-    "Medikit": Kind.MEDIKIT,
-    "Shell": Kind.SHELL,
-    "QdShell": Kind.SHELL,
-    "ShellBox": Kind.SHELLBOX,
-    "QdShellBox": Kind.SHELLBOX,
-    "GreenArmor": Kind.GREEN_ARMOR,
-    "BlueArmor": Kind.BLUE_ARMOR,
-    "DoomImp": Kind.IMP,
-    "PassiveImp": Kind.IMP,
+    actor: Kind[k.name.upper()] for k in OBJECT_KINDS for actor in k.actors
+}
+assert len(KIND_BY_ACTOR) == sum(len(k.actors) for k in OBJECT_KINDS), "an actor of two kinds"
+
+# The step event a kind's pickup counts as, by Kind code.
+PICKUP_EVENT_BY_KIND: dict[Kind, str] = {
+    Kind[k.name.upper()]: k.pickup for k in OBJECT_KINDS if k.pickup is not None
 }
 
 
@@ -97,9 +158,37 @@ class Observation:
 
 END_REASONS = ("death", "timeout", "all_items", "all_enemies", "no_ammo")
 
-# The game variables as compiled code reads them: one float64 array in this order.
-VARIABLES = ("health", "armor", "shells", "kills", "x", "y", "angle", "shots")
-HEALTH, ARMOR, SHELLS, KILLS, X, Y, ANGLE, SHOTS = range(len(VARIABLES))
+
+@dataclass(frozen=True)
+class GameVariable:
+    """A game variable the agent reads each step."""
+
+    name: str  # the Observation field, and how configs name it (ignore rules, priorities)
+    engine: str  # the ViZDoom GameVariable (SHOT_COUNTER: world/engine.py resolves it)
+    integer: bool  # the Observation holds it as an int
+
+
+# The game variables, in the order compiled code reads them (one float64 array). The
+# engine setup, the session's state arrays and the compiled step's arrays are derived
+# from this table; a new variable is a row here plus its Observation field above (the
+# assertion below keeps the two together).
+GAME_VARIABLES: tuple[GameVariable, ...] = (
+    GameVariable("health", "HEALTH", integer=False),
+    GameVariable("armor", "ARMOR", integer=False),
+    GameVariable("shells", "AMMO3", integer=True),
+    GameVariable("kills", "KILLCOUNT", integer=True),
+    GameVariable("x", "POSITION_X", integer=False),
+    GameVariable("y", "POSITION_Y", integer=False),
+    GameVariable("angle", "ANGLE", integer=False),
+    GameVariable("shots", "SHOT_COUNTER", integer=True),  # our maps' shot counter; 0 elsewhere
+)
+VARIABLES = tuple(v.name for v in GAME_VARIABLES)
+VARIABLE_INDEX = {name: i for i, name in enumerate(VARIABLES)}
+HEALTH, ARMOR, SHELLS, KILLS, X, Y, ANGLE, SHOTS = (
+    VARIABLE_INDEX[n] for n in ("health", "armor", "shells", "kills", "x", "y", "angle", "shots")
+)
+_FIELDS = tuple(Observation.__dataclass_fields__)
+assert _FIELDS[1 : 1 + len(VARIABLES)] == VARIABLES, "Observation's fields follow GAME_VARIABLES"
 
 
 def variables_of(obs: Observation) -> np.ndarray:
@@ -107,13 +196,7 @@ def variables_of(obs: Observation) -> np.ndarray:
     return np.array([getattr(obs, name) for name in VARIABLES], np.float64)
 
 
-_OBSERVATION_FIELDS = (
-    "step", "health", "armor", "shells", "kills", "x", "y", "angle", "shots", "objects", "rays",
-    "done", "end_reason",
-)  # fmt: skip
-_SET = tuple(Observation.__dict__[name].__set__ for name in _OBSERVATION_FIELDS)
-_set_step, _set_health, _set_armor, _set_shells, _set_kills, _set_x, _set_y = _SET[:7]
-_set_angle, _set_shots, _set_objects, _set_rays, _set_done, _set_end_reason = _SET[7:]
+_SET = tuple((name, Observation.__dict__[name].__set__) for name in _FIELDS)
 _new = object.__new__
 _set_kind, _set_distance, _set_bearing = (
     VisibleObjects.__dict__[name].__set__ for name in ("kind", "distance", "bearing")
@@ -129,23 +212,12 @@ def visible_objects(kind, distance, bearing) -> VisibleObjects:
     return o
 
 
-def observation(step, health, armor, shells, kills, x, y, angle, shots, objects, rays, done,
-                end_reason) -> Observation:  # fmt: skip
-    """`Observation(...)` with every field given, in field order, at a third of the cost:
-    the frozen dataclass's __init__ sets each slot through object.__setattr__, this sets
-    the slots directly (the game session builds ~3000 a second)."""
+def observation(*fields) -> Observation:
+    """`Observation(...)` with every field given positionally, in field order (step, the
+    GAME_VARIABLES, objects, rays, done, end_reason), at a third of the cost: the frozen
+    dataclass's __init__ sets each slot through object.__setattr__, this sets the slots
+    directly (the game session's Python path builds thousands a second)."""
     o = _new(Observation)
-    _set_step(o, step)
-    _set_health(o, health)
-    _set_armor(o, armor)
-    _set_shells(o, shells)
-    _set_kills(o, kills)
-    _set_x(o, x)
-    _set_y(o, y)
-    _set_angle(o, angle)
-    _set_shots(o, shots)
-    _set_objects(o, objects)
-    _set_rays(o, rays)
-    _set_done(o, done)
-    _set_end_reason(o, end_reason)
+    for (_, setter), value in zip(_SET, fields, strict=True):
+        setter(o, value)
     return o

@@ -12,9 +12,11 @@ import numpy as np
 import pytest
 import tomli_w
 from same_run import assert_same_run
+from thesis_names import MODULE_NAMES
 from typer.testing import CliRunner
 
 from qdcli.agent import arbitrators
+from qdcli.agent.arbitrators import ARBITRATORS as REGISTRY
 from qdcli.agent.modules import build_modules
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.agent.weights import (
@@ -25,7 +27,7 @@ from qdcli.agent.weights import (
     save_weights,
 )
 from qdcli.cli.app import app
-from qdcli.config import ARBITRATORS, MODULE_NAMES, config_to_dict, load_config, override
+from qdcli.config import config_to_dict, load_config, override
 from qdcli.errors import QdError
 from qdcli.run.folder.logs import read_run
 
@@ -63,10 +65,34 @@ W_B = [[0.0, 1.0], [4.0, 0.0], [0.0, 0.0]]
 S, S2, R = [idx(0, 2), idx(1)], [idx(1), idx(0)], np.array([1.0, -2.0])
 
 
-def test_the_four_arbitrators_are_the_config_choices():
-    assert tuple(arbitrators.rules(n).name for n in ARBITRATORS) == ARBITRATORS
+ARBITRATORS = tuple(REGISTRY)
+
+
+def test_the_registry_rows_name_themselves_and_their_source():
+    assert ARBITRATORS == ("q_decomposition", "modular_q", "top_q", "monolithic")
+    assert all(arbitrators.rules(n).name == n and arbitrators.rules(n).source for n in REGISTRY)
     with pytest.raises(QdError, match="unknown arbitrator 'greedy'"):
         arbitrators.rules("greedy")
+
+
+def test_an_arbitrator_the_registry_lacks_is_refused_before_a_run_starts(tmp_path):
+    result = CliRunner().invoke(
+        app, ["train", "--steps", "10", "--dry-run", "--results", str(tmp_path),
+              "--set", "agent.arbitrator=greedy"],
+    )  # fmt: skip
+    assert result.exit_code == 2
+    assert "unknown arbitrator 'greedy'" in result.output
+
+
+def top_q_candidates(qs, features, n_actions: int) -> list[int]:
+    """The actions top_q may take in s (agent/arbitrators.py's definition), ascending: the
+    reference the kernels' top_q is checked against. qs: per module Q_j(s, ·) as lists;
+    features: per module its active indices in s."""
+    competing = [q for q, f in zip(qs, features, strict=True) if len(f)]
+    if not competing:
+        return list(range(n_actions))
+    best = max(max(q) for q in competing)
+    return sorted({a for q in competing for a, v in enumerate(q) if v == best})
 
 
 # --------------------------------------------------------------------- action choice
@@ -75,15 +101,15 @@ def test_the_four_arbitrators_are_the_config_choices():
 def test_top_q_candidates_by_hand():
     # Module b's Q_b(s, 1) = 5 is the highest value of any module: action 1, although
     # the sum [5, 5, 1] ties actions 0 and 1.
-    assert arbitrators.top_q_candidates([[4, 0, 1], [1, 5, 0]], [idx(0), idx(1)], 3) == [1]
+    assert top_q_candidates([[4, 0, 1], [1, 5, 0]], [idx(0), idx(1)], 3) == [1]
     # Two winners with the same value: the greedy actions of both, ascending.
-    assert arbitrators.top_q_candidates([[3, 0, 0], [0, 0, 3]], [idx(0), idx(1)], 3) == [0, 2]
+    assert top_q_candidates([[3, 0, 0], [0, 0, 3]], [idx(0), idx(1)], 3) == [0, 2]
     # A winner's own ties all count.
-    assert arbitrators.top_q_candidates([[2, 2, 0], [1, 0, 0]], [idx(0), idx(1)], 3) == [0, 1]
+    assert top_q_candidates([[2, 2, 0], [1, 0, 0]], [idx(0), idx(1)], 3) == [0, 1]
     # A module without active features does not compete (its zeros are no estimate)...
-    assert arbitrators.top_q_candidates([[-1, -3, -2], [0, 0, 0]], [idx(0), EMPTY], 3) == [0]
+    assert top_q_candidates([[-1, -3, -2], [0, 0, 0]], [idx(0), EMPTY], 3) == [0]
     # ...and with none competing every action is a candidate.
-    assert arbitrators.top_q_candidates([[0, 0, 0], [0, 0, 0]], [EMPTY, EMPTY], 3) == [0, 1, 2]
+    assert top_q_candidates([[0, 0, 0], [0, 0, 0]], [EMPTY, EMPTY], 3) == [0, 1, 2]
 
 
 def test_top_q_acts_by_the_top_module_not_the_sum():
@@ -359,8 +385,11 @@ def test_the_config_key_is_validated_and_round_trips():
     cfg = load_config(QUICK)
     assert cfg.agent.arbitrator == "q_decomposition"
     assert override(cfg, {"agent.arbitrator": "top_q"}).agent.arbitrator == "top_q"
-    with pytest.raises(QdError, match=r"agent.arbitrator: unknown arbitrator 'sum' \(known: q_"):
-        override(cfg, {"agent.arbitrator": "sum"})
+    # The config checks a name; the registry (agent/arbitrators.py) knows the names,
+    # and the plan asks it before anything runs (test above).
+    assert override(cfg, {"agent.arbitrator": "sum"}).agent.arbitrator == "sum"
+    with pytest.raises(QdError, match="agent.arbitrator: 'Sum!' is not a name"):
+        override(cfg, {"agent.arbitrator": "Sum!"})
     with pytest.raises(QdError, match="agent.arbitrator: must be a string"):
         override(cfg, {"agent.arbitrator": 1})
 
@@ -488,3 +517,22 @@ def test_the_arbitrators_grid_runs_end_to_end_and_ranks_the_four(tmp_path):
     assert not load_weights(root / "pretrain" / "seed=0" / "weights.npz").joint
     text = (root / "summary.md").read_text()
     assert "| monolithic |" in text and "P(> others)" in text
+
+
+def test_a_new_arbitrator_is_a_registry_row(monkeypatch):
+    """docs/extending.md, recipe 2: a row combining existing rules needs no other edit.
+    Top-Q acting with modular Q-learning's bootstrap: acts as top_q, learns as modular_q."""
+    row = arbitrators.Arbitrator(
+        "top_modular_q", acts_by_top=True, bootstraps_on_own_greedy=True, joint_td=False,
+        obey_rates=True, weights="Q_j of module j's own greedy policy",
+        source="Humphrys 1996 (Top-Q acting, Q-learning modules)",
+    )  # fmt: skip
+    monkeypatch.setitem(REGISTRY, row.name, row)
+    new, top, modular = (agent(n, W_A, W_B) for n in (row.name, "top_q", "modular_q"))
+    assert [a.begin_episode(S, 0.0) for a in (new, top)] == [0, 0]
+    modular.begin_episode(S, 0.0)
+    assert new.step(R, S2, alpha=0.5, epsilon=0.0) == top.step(R, S2, alpha=0.5, epsilon=0.0)
+    modular.step(R, S2, alpha=0.5, epsilon=0.0)
+    # In s' top_q and the sum pick different actions; both bootstrap on max_b Q_j(s', b).
+    for name in ("a", "b"):
+        np.testing.assert_allclose(new.weights[name], modular.weights[name])

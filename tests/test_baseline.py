@@ -13,10 +13,10 @@ from pathlib import Path
 import pandas as pd
 import pytest
 from same_run import assert_same_run
+from thesis_names import MODULE_NAMES
 from typer.testing import CliRunner
 
 from qdcli.cli.app import app
-from qdcli.config import MODULE_NAMES
 from qdcli.errors import QdError
 from qdcli.run.folder.logs import read_run
 

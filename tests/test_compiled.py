@@ -74,4 +74,5 @@ def test_kernel_sources_are_every_file_with_compiled_functions():
     with_jit = {
         p.relative_to(root).as_posix() for p in root.rglob("*.py") if "\n@jit" in p.read_text()
     }
-    assert with_jit == set(KERNEL_SOURCES)
+    # and the tables the kernels bake in as constants
+    assert with_jit | {"observation.py", "step_events.py"} == set(KERNEL_SOURCES)

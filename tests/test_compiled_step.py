@@ -6,12 +6,13 @@ kills, moves), random objects and rays, ties, and every way an episode ends."""
 import numpy as np
 import pytest
 from test_encoder import random_rays
+from thesis_names import MODULE_NAMES
 
 from qdcli.agent.compiled_step import END, TALLY, learn_step, start_episode, step_fields
 from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modules import build_modules, explorer_module, features_of, step_events
 from qdcli.agent.qdecomposition import QDecompositionAgent
-from qdcli.config import MODULE_NAMES, load_config
+from qdcli.config import load_config
 from qdcli.observation import Kind, Observation, VisibleObjects, variables_of
 from qdcli.run.loop.compiled_steps import new_episode_arrays
 from qdcli.run.loop.episode import EpisodeTally
@@ -89,7 +90,7 @@ def test_compiled_step_is_the_python_step(arbitrator):
             if ending == "budget" and obs.done:
                 break
             alpha, eps = 0.1, 0.0 if i % 3 == 0 else 0.3  # greedy steps tie: weights start equal
-            ev = step_events(prev, obs, a, 0)
+            ev = step_events(prev, obs)
             rewards = [m.reward(prev, obs, ev) for m in py_modules]
             tally.add(ev, explorer)
             answer = learn_step(
@@ -104,7 +105,10 @@ def test_compiled_step_is_the_python_step(arbitrator):
                 a = py_agent.step(rewards, features_of(py_modules, obs), alpha=alpha, epsilon=eps)
                 assert answer == a
             prev = obs
-        assert dict(zip(TALLY, fields["tally"].tolist(), strict=True)) == vars(tally)
+        assert dict(zip(TALLY, fields["tally"].tolist(), strict=True)) == {
+            **tally.counts,
+            "exploration": tally.exploration,
+        }
         assert fields["circles"][:, :2].tolist()[-1] == list(py_modules[-1].circle_centre)
         assert c_agent.episode_returns() == py_agent.episode_returns()
         assert c_agent.episode_obey_counts() == py_agent.episode_obey_counts()

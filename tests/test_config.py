@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import tomli_w
+from thesis_names import MAP_NAMES, MODULE_NAMES
 from typer.testing import CliRunner
 
 from qdcli.agent.weights import module_fingerprint
@@ -17,9 +18,7 @@ from qdcli.cli.app import app
 from qdcli.config import (
     BINARY_BUTTONS,
     BUTTONS,
-    MAP_NAMES,
     METHOD_NAMES,
-    MODULE_NAMES,
     RESOLUTIONS,
     DistanceGrid,
     IgnoreRule,
@@ -107,14 +106,25 @@ def test_thesis_evaluation(thesis):
 
 def test_thesis_rewards_are_table_1(thesis):
     r = {name: m.reward for name, m in thesis.modules.items()}
-    for name in ("ammo", "health", "armor"):
-        assert (r[name].pickup, r[name].living, r[name].kill, r[name].shot) == (10, 0.001, 0, 0)
-    assert (r["shooting"].kill, r["shooting"].shot, r["shooting"].living) == (100, 10, 0.001)
-    assert r["shooting"].pickup == 0
+    for name, event in (("ammo", "ammo"), ("health", "health"), ("armor", "armor")):
+        assert (r[name].events, r[name].living) == ({f"pickups_{event}": 10}, 0.001)
+    assert (r["shooting"].events, r["shooting"].living) == ({"kills": 100, "shots": -10}, 0.001)
     ex = r["exploration"]
     assert (ex.circle_radius, ex.circle_scale, ex.living) == (210, 100, 0.001)
     assert ex.bump_threshold > 16  # beyond the player's radius, or it never fires
     assert 0 < ex.bump_penalty < 0.25  # smaller than a full step's movement reward
+
+
+def test_the_thesis_era_reward_keys_read_as_event_weights(thesis):
+    data = config_to_dict(thesis)
+    data["modules"]["ammo"]["reward"] = {"pickup": 10.0, "living": 0.001}
+    data["modules"]["shooting"]["reward"] = {"kill": 100.0, "shot": 10.0, "living": 0.001}
+    old = config_from_dict(data, "old run.toml")
+    assert old.modules["ammo"].reward == thesis.modules["ammo"].reward
+    assert old.modules["shooting"].reward == thesis.modules["shooting"].reward
+    data["modules"]["ammo"]["reward"] = {"pickup": 10.0, "pickups_ammo": 5.0}
+    with pytest.raises(QdError, match="modules.ammo.reward.pickups_ammo: given twice"):
+        config_from_dict(data, "mixed.toml")
 
 
 def test_thesis_modules_see_and_ignore(thesis):
@@ -280,8 +290,11 @@ BAD_VALUES = [
         "modules.exploration.ignore",
         "distance-grid",
     ),
-    ("modules.magic", {"grid": {}}, "modules.magic", "unknown key"),
-    ("modules.armor", _DELETE, "modules.armor", "missing"),
+    # Modules are an open set: a new one is checked like the others...
+    ("modules.magic", {"grid": {}}, "modules.magic.grid.type", "missing"),
+    ("modules.Magic", {"grid": {}}, "modules.Magic", "not a name"),
+    # ...and one taken away leaves its pretrain map naming nothing.
+    ("modules.armor", _DELETE, "pretrain_maps.armor", "unknown key"),
     ("maps.validation.ends_on", ["death", "bored"], "maps.validation.ends_on[1]", "'bored'"),
     ("maps.validation.ends_on", [], "maps.validation.ends_on", "must not be empty"),
     ("maps.validation.timeout", 0, "maps.validation.timeout", "must be >= 1"),
@@ -506,7 +519,7 @@ def test_fingerprint_follows_the_weight_layout(thesis):
     other = override(
         thesis,
         {
-            "modules.ammo.reward.pickup": 1.0,
+            "modules.ammo.reward.pickups_ammo": 1.0,
             "modules.ammo.ignore": [],
             "methods.train.bias": True,
             "agent.gamma": 0.5,
@@ -609,7 +622,7 @@ def test_the_survival_term_counts_seconds_and_adds_nothing_when_unset():
 
     cfg = load_config(THESIS)
     m = cfg.maps["validation"]
-    tally = EpisodeTally(kills=3, shots=5)
+    tally = EpisodeTally({**EpisodeTally().counts, "kills": 3, "shots": 5})
     assert tally.score(m, 700) == 300.0  # 100 per kill, nothing for time
     timed = replace(m, score=ScoreRule(kills=100.0, shots=-10.0, survival=2.0))
     assert tally.score(timed, 700) == 300.0 - 50.0 + 2.0 * 20.0  # 700 tics = 20 s

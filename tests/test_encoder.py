@@ -8,11 +8,12 @@ exact bin edges in float32, max_r, the field of view's edges, NaN, no objects, n
 import numpy as np
 import pytest
 from test_modules import FOV, MODULES
+from thesis_names import MODULE_NAMES
 
 from qdcli.agent import kernels
 from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modules import build_modules, features_of
-from qdcli.config import MODULE_NAMES, load_config
+from qdcli.config import load_config
 from qdcli.errors import QdError
 from qdcli.observation import Kind, Observation, VisibleObjects
 

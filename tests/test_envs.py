@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 from test_game import probe_map
+from thesis_names import MAP_NAMES, MODULE_NAMES
 
 import qdcli.envs
-from qdcli.config import MAP_NAMES, MODULE_NAMES, load_config
+from qdcli.config import load_config
 from qdcli.envs import ENV_IDS, MO_ENV_IDS, env_name
 from qdcli.envs.doom_env import DoomEnv
 from qdcli.envs.mo import MODoomEnv
@@ -270,3 +271,10 @@ def test_the_mo_variant_returns_the_reward_vector(make_env):
     linear = mo_gym.wrappers.LinearReward(vector, weight=weights)
     _, weighted, _, _, _ = play(linear, actions, seed=2)
     np.testing.assert_allclose(weighted, np.array(mo_rewards) @ weights, rtol=1e-6)
+
+
+def test_the_registered_ids_are_the_shipped_maps():
+    from qdcli.data import map_source_names
+    from qdcli.envs import MAP_NAMES as REGISTERED
+
+    assert sorted(REGISTERED) == sorted(map_source_names())

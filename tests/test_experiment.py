@@ -8,12 +8,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from thesis_names import MODULE_NAMES
 from typer.testing import CliRunner
 
 from qdcli.agent.weights import load_weights
 from qdcli.cli.app import app
 from qdcli.cli.experiment import register
-from qdcli.config import MODULE_NAMES, dump_config, load_config
+from qdcli.config import dump_config, load_config
 from qdcli.errors import QdError
 from qdcli.run.folder.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
 from qdcli.run.folder.run_toml import read_run_toml

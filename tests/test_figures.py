@@ -12,6 +12,7 @@ import typer
 from matplotlib import colors as mcolors
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import PolyCollection, QuadMesh
+from thesis_names import MODULE_NAMES
 from typer.testing import CliRunner
 
 from qdcli.agent.weights import ModuleWeights, save_weights
@@ -19,7 +20,7 @@ from qdcli.analysis import curve_figures, run_data, weight_figures
 from qdcli.analysis.drawn import write_drawn
 from qdcli.cli.app import _QdGroup
 from qdcli.cli.plot import register
-from qdcli.config import MODULE_NAMES, config_to_dict, load_config, override
+from qdcli.config import config_to_dict, load_config, override
 from qdcli.errors import QdError
 from qdcli.run.folder.logs import EPISODES, EVALS, log_path, write_log
 

@@ -9,9 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from thesis_names import MODULE_NAMES
 
 from qdcli.agent.modules import build_modules, step_events
-from qdcli.config import MODULE_NAMES, MapConfig, ScoreRule, load_config
+from qdcli.config import MapConfig, ScoreRule, load_config
 from qdcli.observation import Kind
 from qdcli.world.map_build import build_source
 from qdcli.world.mapsource import load_source
@@ -141,7 +142,7 @@ def test_walking_into_a_medikit_rewards_the_health_module_exactly_once(probe):
     got = {m.name: [] for m in modules}
     for _ in range(12):  # ~25 units a step: the medikit, 160 away, is reached
         obs2 = probe.step(FORWARD)
-        ev = step_events(obs, obs2, FORWARD, ATTACK)
+        ev = step_events(obs, obs2)
         for m in modules:
             got[m.name].append(m.reward(obs, obs2, ev))
         obs = obs2
@@ -172,7 +173,7 @@ def test_killing_an_imp_rewards_the_shooting_module_only(tmp_path):
         shooting = []
         for t in range(60):
             obs2 = s.step(ATTACK)
-            ev = step_events(obs, obs2, ATTACK, ATTACK)
+            ev = step_events(obs, obs2)
             rewards = {m.name: m.reward(obs, obs2, ev) for m in modules}
             shooting.append(rewards["shooting"])
             if ev.kills:
@@ -249,7 +250,7 @@ def test_every_shot_is_counted_once_and_a_drain_under_attack_is_no_shot():
         for t in range(100):  # ~37 shells drained + ~8 fired: never empty
             a = ATTACK if t % 15 == 0 or 60 <= t < 90 else TURN_LEFT
             obs2 = s.step(a)
-            ev = step_events(obs, obs2, a, ATTACK)
+            ev = step_events(obs, obs2)
             counted += ev.shots
             drain_under_attack += a == ATTACK and obs2.shells < obs.shells and not ev.shots
             lone += a == TURN_LEFT and ev.shots

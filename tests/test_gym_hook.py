@@ -88,7 +88,11 @@ def test_a_broken_qd_warns_and_gymnasium_still_imports():
 import sys, warnings
 import qdcli.gym_hook as h
 h.install()
-sys.modules["qdcli.config"] = None  # qdcli.envs's import now fails
+class Broken:  # importing qdcli.envs now fails, as a broken install's would
+    def find_spec(self, name, path=None, target=None):
+        if name == "qdcli.envs":
+            raise ImportError("broken")
+sys.meta_path.insert(0, Broken())
 with warnings.catch_warnings(record=True) as caught:
     warnings.simplefilter("always")
     import gymnasium

@@ -5,10 +5,10 @@ from __future__ import annotations
 import textwrap
 
 import pytest
+from thesis_names import MAP_NAMES
 from typer.testing import CliRunner
 
 from qdcli.cli.app import app
-from qdcli.config import MAP_NAMES
 from qdcli.errors import QdError
 from qdcli.world.engine import check_map
 from qdcli.world.map_build import MAP_SOURCES_DIR, build_all, build_map, load, map_summary

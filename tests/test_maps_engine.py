@@ -12,8 +12,9 @@ from collections import Counter
 
 import pytest
 import vizdoom
+from thesis_names import MAP_NAMES
 
-from qdcli.config import BUTTONS, MAP_NAMES
+from qdcli.config import BUTTONS
 from qdcli.world.engine import GAME_VARIABLES, SHOTS_VARIABLE
 from qdcli.world.map_build import MAP_SOURCES_DIR, load
 from qdcli.world.mapsource import ITEM_ACTORS, MONSTER_ACTORS

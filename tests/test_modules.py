@@ -29,25 +29,25 @@ MODULES = {
         "ammo",
         grid("shell", "shellbox"),
         (IgnoreRule("shells", ">=", 30, ("shellbox",)), IgnoreRule("shells", ">=", 47, ())),
-        RewardConfig(pickup=10.0, living=LIVING),
+        RewardConfig(events={"pickups_ammo": 10.0}, living=LIVING),
     ),
     "health": ModuleConfig(
         "health",
         grid("medikit"),
         (IgnoreRule("health", ">=", 100, ()),),
-        RewardConfig(pickup=10.0, living=LIVING),
+        RewardConfig(events={"pickups_health": 10.0}, living=LIVING),
     ),
     "armor": ModuleConfig(
         "armor",
         grid("green_armor", "blue_armor"),
         (IgnoreRule("armor", ">=", 100, ("green_armor",)), IgnoreRule("armor", ">=", 200, ())),
-        RewardConfig(pickup=10.0, living=LIVING),
+        RewardConfig(events={"pickups_armor": 10.0}, living=LIVING),
     ),
     "shooting": ModuleConfig(
         "shooting",
         grid("imp"),
         (IgnoreRule("shells", "<=", 0, ()),),
-        RewardConfig(kill=100.0, shot=10.0, living=LIVING),
+        RewardConfig(events={"kills": 100.0, "shots": -10.0}, living=LIVING),
     ),
     "exploration": ModuleConfig(
         "exploration",
@@ -175,7 +175,8 @@ def test_exploration_features_are_the_distance_grid():
 
 
 def events(prev: Observation, now: Observation, action: int = TURN) -> StepEvents:
-    return step_events(prev, now, action, ATTACK)
+    """What happened (the action taken does not matter: events come from the variables)."""
+    return step_events(prev, now)
 
 
 def test_shell_and_shellbox_pickups():
@@ -217,7 +218,15 @@ def test_health_pickups_and_drain():
     assert events(obs(health=50.0), obs(health=74.0)) == StepEvents(pickups_health=1)  # drains
     assert events(obs(health=90.0), obs(health=100.0)) == StepEvents(pickups_health=1)  # capped
     assert events(obs(health=40.0), obs(health=90.0)) == StepEvents(pickups_health=2)
-    assert events(obs(health=50.0), obs(health=49.0)) == StepEvents()
+    assert events(obs(health=50.0), obs(health=49.0)) == StepEvents(health_lost=1)  # a drain
+
+
+def test_health_lost_counts_points_down_to_zero_even_on_the_death_step():
+    assert events(obs(health=80.0), obs(health=62.5)) == StepEvents(health_lost=17.5)
+    prev = obs(health=10.0)
+    dead = obs(health=-20.0, done=True, end_reason="death")
+    assert events(prev, dead) == StepEvents(health_lost=10)
+    assert events(obs(health=50.0), obs(health=75.0)).health_lost == 0
 
 
 def test_armor_pickups_and_drain():
@@ -233,10 +242,10 @@ def test_kills():
     )
 
 
-def test_the_death_step_counts_only_kills():
+def test_the_death_step_counts_only_kills_and_health_lost():
     prev = obs(health=10.0, armor=5.0, shells=7, kills=1)
     dead = obs(health=-20.0, armor=0.0, shells=6, kills=2, done=True, end_reason="death")
-    assert events(prev, dead, ATTACK) == StepEvents(kills=1)
+    assert events(prev, dead, ATTACK) == StepEvents(kills=1, health_lost=10)
     # A terminal observation carrying reset variables counts nothing either.
     reset = obs(health=100.0, armor=0.0, shells=0, kills=0, done=True, end_reason="death")
     assert events(prev, reset, ATTACK) == StepEvents()

@@ -18,10 +18,10 @@ from typer.testing import CliRunner
 from qdcli.cli.app import app
 from qdcli.config import load_config
 from qdcli.errors import QdError
-from qdcli.run.workers import backends as parallel
-from qdcli.run.machine import cores
 from qdcli.run.bench.bench import measure_workers, parse_workers, run_scaling
 from qdcli.run.folder.checkpoint import checkpoint_path, load_checkpoint
+from qdcli.run.machine import cores
+from qdcli.run.workers import backends as parallel
 from qdcli.run.workers.ship import STAGING_ENV
 from qdcli.world.engine_guard import engines_of
 

@@ -12,12 +12,12 @@ import pytest
 import tomli_w
 import typer
 from rich.console import Console
+from thesis_names import MODULE_NAMES
 from typer.testing import CliRunner
 
 from qdcli.analysis import summary
 from qdcli.cli.app import _QdGroup
 from qdcli.cli.plot import register
-from qdcli.config import MODULE_NAMES
 from qdcli.errors import QdError
 from qdcli.run.folder.logs import EPISODES, EVALS, log_path, write_log
 

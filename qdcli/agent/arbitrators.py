@@ -36,106 +36,56 @@ summed block by block in module order. With a single module it is Q-decompositio
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numpy as np
-
-from qdcli.config import ARBITRATORS
 from qdcli.errors import QdError
 
 
 @dataclass(frozen=True)
-class Rules:
-    """An arbitrator as two small choices plus whether the TD error is shared."""
+class Arbitrator:
+    """An arbitrator as a row: two small choices plus whether the TD error is shared (the
+    agent kernels read these flags; agent/kernels.py), what the weights mean, and where
+    the rule comes from."""
 
-    name: str
+    name: str  # agent.arbitrator in a config
     acts_by_top: bool  # the top module's greedy action, not the argmax of the sum
     bootstraps_on_own_greedy: bool  # max_b Q_j(s', b), not Q_j(s', a')
     joint_td: bool  # one TD error on the summed reward for all modules' features
     obey_rates: bool  # whether per-module obey statistics mean something
+    weights: str  # what a module's weights estimate
+    source: str  # the thesis's and the literature's definition
 
 
-_RULES = {
-    "q_decomposition": Rules("q_decomposition", False, False, False, True),
-    "modular_q": Rules("modular_q", False, True, False, True),
-    "top_q": Rules("top_q", True, False, False, True),
+# The registry: a new arbitrator is a row here (and, for a new acting or learning rule,
+# its flag in agent/kernels.py; docs/extending.md).
+ARBITRATOR_ROWS = (
+    Arbitrator(
+        "q_decomposition", False, False, False, True,
+        weights="Q_j of the joint policy: module j's return under the actions the agent takes",
+        source="thesis 3.4, Algorithm 3; Russell & Zimdars 2003 (Q-decomposition)",
+    ),
+    Arbitrator(
+        "modular_q", False, True, False, True,
+        weights="Q_j of module j's own greedy policy (the 'illusion of control')",
+        source="thesis 3.3 (GM-Q); Humphrys 1996, modular Q-learning; Sprague & Ballard 2003",
+    ),
+    Arbitrator(
+        "top_q", True, False, False, True,
+        weights="Q_j of the joint policy, as q_decomposition; only the acting rule differs",
+        source="thesis 3.3; Humphrys 1996, Top-Q ('winner takes all')",
+    ),
     # One learner: no module chooses, so there is nothing to obey (rates stay NaN).
-    "monolithic": Rules("monolithic", False, False, True, False),
-}
-assert tuple(_RULES) == ARBITRATORS
+    Arbitrator(
+        "monolithic", False, False, True, False,
+        weights="blocks of one joint Q(s, a) = Σ_j w_j[a] · x_j(s) on the summed reward",
+        source="the control: one linear Sarsa(0) learner (Sutton & Barto 2018, 10.2)",
+    ),
+)  # fmt: skip
+ARBITRATORS = {a.name: a for a in ARBITRATOR_ROWS}
 
 
-def rules(name: str) -> Rules:
-    """The rules of arbitrator `name` (one of config.ARBITRATORS)."""
-    if name not in _RULES:
+def rules(name: str) -> Arbitrator:
+    """The registry row of arbitrator `name`."""
+    if name not in ARBITRATORS:
         raise QdError(f"unknown arbitrator {name!r} (known: {', '.join(ARBITRATORS)})")
-    return _RULES[name]
-
-
-def top_q_candidates(
-    qs: Sequence[Sequence[float]], features: Sequence, n_actions: int
-) -> list[int]:
-    """The actions top_q may take in s (see the module docstring), ascending.
-
-    qs: per module Q_j(s, ·) as lists; features: per module its active indices in s.
-    """
-    competing = [q for q, f in zip(qs, features, strict=True) if len(f)]
-    if not competing:
-        return list(range(n_actions))
-    best = max(max(q) for q in competing)
-    return sorted({a for q in competing for a, v in enumerate(q) if v == best})
-
-
-def taken_action_values(next_q: Sequence[Sequence[float]], next_action: int) -> list[float]:
-    """Sarsa's bootstrap per module: Q_j(s', a') at the action actually taken."""
-    return [q[next_action] for q in next_q]
-
-
-def own_greedy_values(next_q: Sequence[Sequence[float]], next_action: int) -> list[float]:
-    """Modular Q-learning's bootstrap per module: max_b Q_j(s', b), whatever is taken."""
-    return [max(q) for q in next_q]
-
-
-def bootstrap_rule(r: Rules):
-    """The per-module bootstrap function of an arbitrator: (Q_j(s', ·) lists, a') -> values."""
-    return own_greedy_values if r.bootstraps_on_own_greedy else taken_action_values
-
-
-def joint_sarsa_update(
-    weights: Sequence[np.ndarray],
-    features: Sequence,
-    action: int,
-    rewards: Sequence[float],
-    boot: Sequence[float] | None,
-    *,
-    gamma: float,
-    alpha: float,
-    normalize: bool,
-) -> None:
-    """monolithic's TD update, in place: one linear Sarsa(0) step over all modules' blocks.
-
-    weights: per module w_j (n_actions, n_features_j); features: per module the active
-    indices of s; action: a; rewards: r_j; boot: per module Q_j(s', a'), or None at a
-    terminal. Q(s, a) and the targets add modules in module order.
-    """
-    rows = [(w[action], f) for w, f in zip(weights, features, strict=True) if len(f)]
-    if not rows:
-        return  # no active feature anywhere: a zero gradient
-    q = 0.0
-    n = 0
-    for row, f in rows:
-        q += row[f].sum().item()
-        n += len(f)
-    target = 0.0
-    for r in rewards:
-        target += r
-    if boot is not None:
-        q_next = 0.0
-        for v in boot:
-            q_next += v
-        target += gamma * q_next
-    step = alpha / n if normalize and n > 1 else alpha
-    d = step * (target - q)
-    for row, f in rows:
-        row[f] = row[f] + d
+    return ARBITRATORS[name]

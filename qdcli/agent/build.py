@@ -13,7 +13,7 @@ import numpy as np
 from qdcli.agent.modules import Module, build_modules
 from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.agent.weights import load_init_weights, load_weights
-from qdcli.config import MODULE_NAMES, Config
+from qdcli.config import Config
 from qdcli.errors import QdError
 
 
@@ -46,10 +46,15 @@ def build_agent(
 
 
 def weights_file_modules(cfg: Config, path: Path, bias: bool) -> list[Module]:
-    """The modules a weights file holds (in MODULE_NAMES order), built from the config's
-    grids with or without the bias feature. Refuses a file without modules."""
+    """The modules a weights file holds (in the config's module order), built from the
+    config's grids with or without the bias feature. Refuses a file without modules, or
+    with a module the config does not define."""
     stored = load_weights(path).modules
     if not stored:
         raise QdError(f"{path}: holds no module weights")
-    names = tuple(m for m in MODULE_NAMES if m in stored)
+    unknown = [m for m in stored if m not in cfg.modules]
+    if unknown:
+        known = ", ".join(cfg.module_names)
+        raise QdError(f"{path}: holds module {unknown[0]!r}, which the config lacks ({known})")
+    names = tuple(m for m in cfg.module_names if m in stored)
     return build_modules(cfg.modules, names, cfg.game.fov, bias)

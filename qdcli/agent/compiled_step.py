@@ -19,15 +19,18 @@ from qdcli.agent.encoder import RAY_MISMATCH, FeatureEncoder, _encode
 from qdcli.agent.kernels import BAD_INDEX, choose_and_learn, record_and_learn
 from qdcli.agent.modules import Module, explorer_module
 from qdcli.agent.qdecomposition import QDecompositionAgent
-from qdcli.agent.step_rules import count_events, module_reward
+from qdcli.agent.step_rules import N_EVENTS, count_events, module_reward
 from qdcli.compiled import jit
-from qdcli.observation import ARMOR, HEALTH, KILLS, SHELLS, SHOTS, Observation, X, Y, variables_of
+from qdcli.observation import VARIABLES, Observation, variables_of
+from qdcli.step_events import EVENT_NAMES
 
 # learn_step's answer once the episode has ended (below every other answer).
 END = -(1 << 41)
 
-# The episode tally (what every map's score rule counts), as the run's EpisodeTally.
-TALLY = ("health", "armor", "ammo", "kills", "shots", "exploration")
+# The episode tally (what every map's score rule counts), as the run's EpisodeTally:
+# every step event's count, then the exploration reward.
+TALLY = (*EVENT_NAMES, "exploration")
+_EXPLORATION = len(EVENT_NAMES)
 
 STEP_FIELDS = (
     # the encoder's tables (FeatureEncoder.tables)
@@ -39,8 +42,8 @@ STEP_FIELDS = (
     "rng", "w", "layout", "q", "ties", "returns", "counters", "lr",
     "step_flags", "end_flags", "choose_flags", "n_actions",
     # the episode: two feature buffers (s and s'), (which holds s, the action in s),
-    # the last game variables, this step's rewards, the tally
-    "feats", "cursor", "prev", "rewards", "tally",
+    # the last game variables, this step's events and rewards, the tally
+    "feats", "cursor", "prev", "events", "rewards", "tally",
 )  # fmt: skip
 
 
@@ -81,7 +84,8 @@ def step_fields(
         n_actions=k.n_actions,
         feats=np.zeros((2, capacity), np.int64),
         cursor=np.zeros(2, np.int64),
-        prev=np.zeros(8),
+        prev=np.zeros(len(VARIABLES)),
+        events=np.zeros(N_EVENTS),
         rewards=np.zeros(m),
         tally=np.zeros(len(TALLY)),
     )
@@ -101,25 +105,18 @@ def learn_step(c, v, kind, distance, bearing, rays, done, died, alpha, epsilon):
     """One transition to the observation (v: game variables in VARIABLES order, the
     visible objects, rays, done, died): returns the next action, END after a terminal
     observation, or RAY_MISMATCH / BAD_INDEX (the caller names the error)."""
-    prev, t = c.prev, c.tally
-    ph, pammo, parmor, kills, shots = count_events(
-        prev[HEALTH], prev[ARMOR], int(prev[SHELLS]), int(prev[KILLS]), int(prev[SHOTS]),
-        v[HEALTH], v[ARMOR], int(v[SHELLS]), int(v[KILLS]), int(v[SHOTS]), died,
-    )  # fmt: skip
-    t[0] += ph
-    t[1] += parmor
-    t[2] += pammo
-    t[3] += kills
-    t[4] += shots
+    prev, t, events = c.prev, c.tally, c.events
+    count_events(prev, v, died, events)
+    for e in range(events.shape[0]):
+        t[e] += events[e]
     rewards = c.rewards
     for j in range(rewards.shape[0]):
         r, progress = module_reward(
-            c.reward_rows[j], c.circles[j], ph, pammo, parmor, kills, shots, prev[X], prev[Y],
-            v[X], v[Y], rays, done, c.bump_thresholds[j],
-        )  # fmt: skip
+            c.reward_rows[j], c.circles[j], events, prev, v, rays, done, c.bump_thresholds[j]
+        )
         rewards[j] = r
         if j == c.explorer:
-            t[5] += progress
+            t[_EXPLORATION] += progress
     prev[:] = v
     lr = c.lr
     lr[1] = alpha
@@ -133,8 +130,7 @@ def learn_step(c, v, kind, distance, bearing, rays, done, died, alpha, epsilon):
                              c.end_flags)  # fmt: skip
         return END
     s2 = c.feats[1 - turn]
-    n = _encode(c.spec, c.edges, c.max_r, c.rules, c.seen, kind, distance, bearing, rays,
-                v[HEALTH], v[ARMOR], float(int(v[SHELLS])), s2)  # fmt: skip
+    n = _encode(c.spec, c.edges, c.max_r, c.rules, c.seen, kind, distance, bearing, rays, v, s2)
     if n == RAY_MISMATCH:
         return RAY_MISMATCH
     explore = -1  # the ε draw before the Q values, as the Python agent draws it

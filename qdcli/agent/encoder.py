@@ -24,12 +24,11 @@ import numpy as np
 
 from qdcli.agent.modules import Module, features_of
 from qdcli.compiled import jit
-from qdcli.observation import Kind, Observation
+from qdcli.observation import VARIABLE_INDEX, Kind, Observation, variables_of
 
 # spec columns, one row per module
 _OBJECT, _N_ANGLE, _N_RULES, _BIAS, _RAYS, _BINS, _DIST_LO, _N_INNER, _ANGLE_LO = range(9)
 _SPEC_COLUMNS = 9
-_RULE_VARIABLES = ("health", "armor", "shells")
 _MAX_RULES = 8  # modules.py allows at most 8 ignore rules
 
 # _encode's answer when the rays are not what a distance module asks for (below every
@@ -38,12 +37,9 @@ RAY_MISMATCH = -(1 << 40)
 
 
 def _view(obs: Observation) -> tuple:
-    """An observation as the kernels' arguments (visible objects, rays, ignore-rule state)."""
+    """An observation as the kernels' arguments (visible objects, rays, game variables)."""
     objects = obs.objects
-    return (
-        objects.kind, objects.distance, objects.bearing, obs.rays,
-        float(obs.health), float(obs.armor), float(obs.shells),
-    )  # fmt: skip
+    return objects.kind, objects.distance, objects.bearing, obs.rays, variables_of(obs)
 
 
 class FeatureEncoder:
@@ -105,7 +101,7 @@ def _tables(modules: list[Module]):
             max_r[j] = binner._max_r
             row[_N_RULES] = len(m._rules)
             for i, (variable, is_ge, threshold) in enumerate(m._rules):
-                rules[j, i] = (_RULE_VARIABLES.index(variable), is_ge, threshold)
+                rules[j, i] = (VARIABLE_INDEX[variable], is_ge, threshold)
             for combo, table in enumerate(m._seen_tables):
                 seen[j, combo] = table
         else:
@@ -118,18 +114,17 @@ def _tables(modules: list[Module]):
 
 
 @jit
-def _encode(spec, edges, max_r, rules, seen, kind, distance, bearing, rays, health, armor,
-            shells, out):  # fmt: skip
-    """Fill out (counts, then indices) and return its used length, or RAY_MISMATCH."""
+def _encode(spec, edges, max_r, rules, seen, kind, distance, bearing, rays, v, out):
+    """Fill out (counts, then indices) and return its used length, or RAY_MISMATCH.
+    v: the game variables (VARIABLES order), which the ignore rules read."""
     m_count = spec.shape[0]
     pos = m_count
-    state = (health, armor, shells)
     for j in range(m_count):
         lo = pos
         if spec[j, _OBJECT]:
             combo = 0
             for i in range(spec[j, _N_RULES]):
-                value = state[int(rules[j, i, 0])]
+                value = v[int(rules[j, i, 0])]
                 threshold = rules[j, i, 2]
                 holds = value >= threshold if rules[j, i, 1] else value <= threshold
                 if holds:

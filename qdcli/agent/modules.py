@@ -10,7 +10,7 @@ config is precomputed in `Module.__init__`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import make_dataclass
 
 import numpy as np
 
@@ -20,72 +20,45 @@ from qdcli.agent.features import (
     ObjectGridBinner,
     feature_layout,
 )
-from qdcli.agent.step_rules import REWARD_COLUMNS, count_events, module_reward
+from qdcli.agent.step_rules import N_EVENTS, REWARD_COLUMNS, count_events, module_reward
 from qdcli.config import DistanceGrid, ModuleConfig, ObjectGrid
 from qdcli.errors import QdError
-from qdcli.observation import KIND_BY_CONFIG_NAME, Kind, Observation
+from qdcli.observation import (
+    KIND_BY_CONFIG_NAME,
+    VARIABLE_INDEX,
+    Kind,
+    Observation,
+    variables_of,
+)
+from qdcli.step_events import EVENT_INDEX, EVENT_NAMES
 
-# Which StepEvents counter rewards a module that sees a kind.
-_PICKUP_COUNTER_BY_KIND = {
-    Kind.MEDIKIT: "pickups_health",
-    Kind.SHELL: "pickups_ammo",
-    Kind.SHELLBOX: "pickups_ammo",
-    Kind.GREEN_ARMOR: "pickups_armor",
-    Kind.BLUE_ARMOR: "pickups_armor",
-}
-_RULE_VARIABLES = ("health", "armor", "shells")
 _FLOAT32 = np.dtype(np.float32)
 _RULE_OPS = (">=", "<=")
 
-
-@dataclass(frozen=True, slots=True)
-class StepEvents:
-    """What happened during one learning step (counts, >= 0)."""
-
-    pickups_health: int = 0  # medikits taken
-    pickups_ammo: int = 0  # shells + shell boxes taken
-    pickups_armor: int = 0  # green + blue armors taken
-    kills: int = 0  # monsters killed
-    shots: int = 0  # shotgun shots fired (= shells spent by shooting)
-
-
+# What happened during one learning step: a count (>= 0) per step event, as attributes
+# named by step_events.EVENTS.
+StepEvents = make_dataclass(
+    "StepEvents", [(name, float, 0) for name in EVENT_NAMES], frozen=True, slots=True
+)
+StepEvents.__doc__ = "What happened during one learning step (step_events.EVENTS, counts >= 0)."
 _NO_EVENTS = StepEvents()
-# The shared "nothing happened" value step_events returns (most steps): `ev is NO_EVENTS`
-# lets a caller skip adding up zeros.
-NO_EVENTS = _NO_EVENTS
 
 
-def step_events(prev: Observation, obs: Observation, action: int, attack_action: int) -> StepEvents:
-    """Pickups, kills and shots between `prev` and `obs`, from game-variable deltas.
-
-    action, attack_action: the action taken and the index of ATTACK. No longer
-    needed (shots come from the shot counter); kept so that callers need not change.
+def step_events(prev: Observation, obs: Observation) -> StepEvents:
+    """What happened between `prev` and `obs`, from game-variable deltas: every event of
+    step_events.EVENTS by its rule (agent/step_rules.count_events, which the compiled
+    step runs too).
 
     Assumptions (our maps; docs/engine.md): health, armor and shells only rise by pickups;
-    a map may drain them slowly (at most a few units per step).
-
-    - shots: the rise of the maps' shot counter (`Observation.shots`), which counts
-      exactly the shells the shotgun fires and nothing a drain takes. A shell is spent
-      3 tics after ATTACK is pressed, so with frameskip 3 a shot lands in the step
-      after its ATTACK.
-    - health: a rise of g is ceil(g / 25) medikits (a medikit less a drain, or capped
-      at 100, still counts as one).
-    - armor: any rise is one armor (Green sets 100, Blue 200: two in one step look like one).
-    - shells: the rise plus the shells fired is decoded into the fewest Shell (4) /
-      ShellBox (20) pickups, rounding up to whole 4-shell units (a drain of up to 3
-      in the step is absorbed); a rise that ends at the cap counts as one pickup.
-    - kills: the rise of the kill count.
-
-    On the step the player dies only kills are counted: the terminal observation of a
-    death may carry the engine's reset or partial game variables, and a fall in health
-    or shells there is not a shot or a pickup.
+    a map may drain them slowly (at most a few units per step). A shell is spent 3 tics
+    after ATTACK is pressed, so with frameskip 3 a shot lands in the step after its
+    ATTACK. On the step the player dies only the events marked on_death count.
     """
-    counts = count_events(
-        float(prev.health), float(prev.armor), int(prev.shells), int(prev.kills),
-        int(prev.shots), float(obs.health), float(obs.armor), int(obs.shells), int(obs.kills),
-        int(obs.shots), obs.end_reason == "death",
-    )  # fmt: skip
-    return StepEvents(*counts) if any(counts) else _NO_EVENTS
+    counts = np.zeros(N_EVENTS)
+    count_events(variables_of(prev), variables_of(obs), obs.end_reason == "death", counts)
+    if not counts.any():
+        return _NO_EVENTS
+    return StepEvents(*(int(c) if c.is_integer() else c for c in counts.tolist()))
 
 
 def _kinds(names: tuple[str, ...], where: str) -> tuple[Kind, ...]:
@@ -153,16 +126,17 @@ class Module:
         reward = cfg.reward
         if reward.circle_radius > 0 and reward.circle_scale <= 0:
             raise QdError(f"{where}.reward.circle_scale must be > 0, got {reward.circle_scale}")
-        counts = {_PICKUP_COUNTER_BY_KIND[k] for k in self.kinds if k in _PICKUP_COUNTER_BY_KIND}
-        # The reward rule as step_rules reads it (REWARD_COLUMNS).
-        self.reward_row = np.array(
-            [
-                reward.pickup, reward.kill, reward.shot, reward.living, reward.circle_radius,
-                reward.circle_scale, reward.bump_penalty, "pickups_health" in counts,
-                "pickups_ammo" in counts, "pickups_armor" in counts,
-            ],
-            np.float64,
-        )  # fmt: skip
+        # The reward rule as step_rules reads it (REWARD_COLUMNS): a weight per event,
+        # then the shaping terms.
+        self.reward_row = np.zeros(len(REWARD_COLUMNS))
+        for event, weight in reward.events.items():
+            self.reward_row[EVENT_INDEX[event]] = weight
+        self.reward_row[N_EVENTS:] = (
+            reward.living,
+            reward.circle_radius,
+            reward.circle_scale,
+            reward.bump_penalty,
+        )
         assert self.reward_row.shape == (len(REWARD_COLUMNS),)
         self.bump_threshold = float(reward.bump_threshold)
         # Rays are float32, and numpy compares a float32 with a Python float in float32:
@@ -183,10 +157,9 @@ class Module:
         hidden_by_rule = []
         for i, rule in enumerate(cfg.ignore):
             at = f"{where}.ignore[{i}]"
-            if rule.variable not in _RULE_VARIABLES:
-                raise QdError(
-                    f"{at}.variable must be one of {_RULE_VARIABLES}, got {rule.variable!r}"
-                )
+            if rule.variable not in VARIABLE_INDEX:
+                known = ", ".join(VARIABLE_INDEX)
+                raise QdError(f"{at}.variable must be one of {known}, got {rule.variable!r}")
             if rule.op not in _RULE_OPS:
                 raise QdError(f"{at}.op must be one of {_RULE_OPS}, got {rule.op!r}")
             kinds = _kinds(rule.kinds, f"{at}.kinds") or self.kinds
@@ -275,20 +248,20 @@ class Module:
     def reward(self, prev: Observation, obs: Observation, events: StepEvents) -> float:
         """This module's reward for the step prev -> obs (Table 1).
 
-        pickup x (pickups of its kinds) + kill x kills - shot x shots - living, plus for a
+        Σ weight x count over the step events its config weighs - living, plus for a
         module with a displacement circle (circle_radius > 0) the change in distance to
         the centre / circle_scale, after which the centre moves to the player if the
         player is farther than circle_radius; minus bump_penalty if any ray of `obs` is
         closer than bump_threshold (never on a terminal observation). Also sets
         `exploration_progress` = the reward without the living penalty, and without the
-        pickup, kill and shot terms (the navigation map's per-step score).
+        event terms (the navigation map's per-step score).
         """
         rays = obs.rays
         threshold = self.bump_threshold32 if rays.dtype == np.float32 else self.bump_threshold
+        counts = np.array([getattr(events, name) for name in EVENT_NAMES], np.float64)
         reward, self.exploration_progress = module_reward(
-            self.reward_row, self.circle, events.pickups_health, events.pickups_ammo,
-            events.pickups_armor, events.kills, events.shots, float(prev.x), float(prev.y),
-            float(obs.x), float(obs.y), rays, bool(obs.done), threshold,
+            self.reward_row, self.circle, counts, variables_of(prev), variables_of(obs), rays,
+            bool(obs.done), threshold,
         )  # fmt: skip
         return reward
 
@@ -313,8 +286,9 @@ def features_of(modules: list[Module], obs: Observation) -> list[np.ndarray]:
 
 
 def explorer_module(modules: list[Module]) -> Module | None:
-    """The module whose exploration progress is the navigation score, if any."""
-    return next((m for m in modules if m.name == "exploration"), None)
+    """The module whose exploration progress is the navigation score, if any: the first
+    with a displacement circle (the thesis's exploration module)."""
+    return next((m for m in modules if m.config.reward.circle_radius > 0), None)
 
 
 def build_modules(

@@ -15,6 +15,8 @@ import math
 import numpy as np
 
 from qdcli.compiled import hypot, jit
+from qdcli.observation import HEALTH, SHOTS, VARIABLE_INDEX, X, Y
+from qdcli.step_events import EVENTS, RULES
 
 # Stock Doom amounts (docs/engine.md). Shells cap at 50 for a player without a backpack.
 SHELL_CAP = 50
@@ -22,63 +24,76 @@ SHELL_AMOUNT = 4
 SHELLBOX_AMOUNT = 20
 MEDIKIT_AMOUNT = 25
 
-# Reward row columns. COUNTS_*: 1.0 when the module's kinds include that pickup kind.
-REWARD_COLUMNS = (
-    "pickup", "kill", "shot", "living", "circle_radius", "circle_scale", "bump_penalty",
-    "counts_health", "counts_ammo", "counts_armor",
-)  # fmt: skip
-(_PICKUP, _KILL, _SHOT, _LIVING, _RADIUS, _SCALE, _BUMP, _HEALTH, _AMMO, _ARMOR) = range(10)
+# The event table as the compiled rules read it (baked in when compiled: step_events.py
+# is among compiled.KERNEL_SOURCES).
+_RISE, _FALL, _MEDIKITS, _ARMORS, _SHELLS = range(len(RULES))
+_EVENT_RULE = np.array([RULES.index(e.rule) for e in EVENTS], np.int64)
+_EVENT_VARIABLE = np.array([VARIABLE_INDEX[e.variable] for e in EVENTS], np.int64)
+_EVENT_ON_DEATH = np.array([e.on_death for e in EVENTS], np.bool_)
+N_EVENTS = len(EVENTS)
+
+# A module's reward row: one weight per event (EVENTS order), then the shaping terms.
+SHAPING_TERMS = ("living", "circle_radius", "circle_scale", "bump_penalty")
+REWARD_COLUMNS = (*(e.name for e in EVENTS), *SHAPING_TERMS)
+_LIVING, _RADIUS, _SCALE, _BUMP = range(N_EVENTS, N_EVENTS + len(SHAPING_TERMS))
 
 
 @jit
-def count_events(prev_health, prev_armor, prev_shells, prev_kills, prev_shots, health, armor,
-                 shells, kills, shots, died):  # fmt: skip
-    """(pickups_health, pickups_ammo, pickups_armor, kills, shots) of a step: see
-    `modules.step_events` for the rules."""
-    new_kills = kills - prev_kills
-    new_kills = new_kills if new_kills > 0 else 0
-    if health <= 0 or died:
-        return 0, 0, 0, new_kills, 0
-    health_gain = health - prev_health
-    pickups_health = math.ceil(health_gain / MEDIKIT_AMOUNT) if health_gain > 0 else 0
-    pickups_armor = 1 if armor > prev_armor else 0
+def count_events(prev, v, died, out):
+    """Write into out (N_EVENTS,) what happened between the game variables prev and v
+    (VARIABLES order): step_events.EVENTS, each by its rule. died: the step ended in
+    the player's death (then only on-death events count)."""
+    dead = v[HEALTH] <= 0 or died
+    for e in range(N_EVENTS):
+        out[e] = 0.0
+        if dead and not _EVENT_ON_DEATH[e]:
+            continue
+        i = _EVENT_VARIABLE[e]
+        rule = _EVENT_RULE[e]
+        if rule == _RISE:
+            rise = int(v[i]) - int(prev[i])
+            out[e] = rise if rise > 0 else 0
+        elif rule == _FALL:
+            now = v[i] if v[i] > 0 else 0.0
+            fall = prev[i] - now
+            out[e] = fall if fall > 0 else 0.0
+        elif rule == _MEDIKITS:
+            gain = v[i] - prev[i]
+            out[e] = math.ceil(gain / MEDIKIT_AMOUNT) if gain > 0 else 0
+        elif rule == _ARMORS:
+            out[e] = 1 if v[i] > prev[i] else 0
+        elif rule == _SHELLS:
+            out[e] = _shell_pickups(int(prev[i]), int(v[i]), int(prev[SHOTS]), int(v[SHOTS]))
+
+
+@jit
+def _shell_pickups(prev_shells, shells, prev_shots, shots):
+    """Shell / ShellBox pickups of a step: the rise plus the shells fired, decoded."""
     new_shots = shots - prev_shots
     new_shots = new_shots if new_shots > 0 else 0
     shell_gain = shells - prev_shells + new_shots
-    pickups_ammo = 0
-    if shell_gain > 0:
-        if shells >= SHELL_CAP:
-            pickups_ammo = 1  # capped: the nominal amount is lost
-        else:
-            units = -(-shell_gain // SHELL_AMOUNT)  # whole 4-shell units: absorbs a drain
-            boxes, loose = divmod(units, SHELLBOX_AMOUNT // SHELL_AMOUNT)
-            pickups_ammo = boxes + loose
-    return pickups_health, pickups_ammo, pickups_armor, new_kills, new_shots
+    if shell_gain <= 0:
+        return 0
+    if shells >= SHELL_CAP:
+        return 1  # capped: the nominal amount is lost
+    units = -(-shell_gain // SHELL_AMOUNT)  # whole 4-shell units: absorbs a drain
+    boxes, loose = divmod(units, SHELLBOX_AMOUNT // SHELL_AMOUNT)
+    return boxes + loose
 
 
 @jit
-def module_reward(row, circle, pickups_health, pickups_ammo, pickups_armor, kills, shots,
-                  prev_x, prev_y, x, y, rays, done, bump_threshold):  # fmt: skip
+def module_reward(row, circle, events, prev, v, rays, done, bump_threshold):
     """(reward, exploration progress) of one module for a step: see `Module.reward`.
+    events (N_EVENTS,): count_events' counts; prev, v: the game variables.
     circle (3,): centre x, centre y, set (1.0) or not; moved in place. bump_threshold:
     in the rays' precision (a float32 ray compares with the float32 threshold)."""
     total = 0.0
-    if pickups_health or pickups_ammo or pickups_armor or kills or shots:
-        if row[_HEALTH] or row[_AMMO] or row[_ARMOR]:
-            pickups = 0
-            if row[_HEALTH]:
-                pickups += pickups_health
-            if row[_AMMO]:
-                pickups += pickups_ammo
-            if row[_ARMOR]:
-                pickups += pickups_armor
-            total += row[_PICKUP] * pickups
-        if row[_KILL]:
-            total += row[_KILL] * kills
-        if row[_SHOT]:
-            total -= row[_SHOT] * shots
+    for e in range(N_EVENTS):
+        if row[e] != 0.0 and events[e] != 0.0:
+            total += row[e] * events[e]
     progress = 0.0
     if row[_RADIUS] > 0:
+        prev_x, prev_y, x, y = prev[X], prev[Y], v[X], v[Y]
         if not circle[2]:  # no reset(): start the circle where the step starts
             circle[0], circle[1], circle[2] = prev_x, prev_y, 1.0
         d_old = hypot(prev_x - circle[0], prev_y - circle[1])

@@ -48,7 +48,6 @@ from qdcli.analysis.run_data import (
     read_evals,
     run_label,
 )
-from qdcli.config import MODULE_NAMES
 from qdcli.errors import QdError
 
 STEP_LABEL = "learning steps"
@@ -292,8 +291,7 @@ def training_figures(run: Run, episodes: pd.DataFrame, options: Options) -> list
 
 def pretrain_figure(run: Run, episodes: pd.DataFrame, options: Options) -> Drawn:
     """One panel per pretrained module: its score on its own map vs its own steps."""
-    phases = [p for p in MODULE_NAMES if p in set(episodes["phase"])]
-    phases += [p for p in episodes["phase"].unique() if p not in phases]
+    phases = list(episodes["phase"].unique())  # the run's modules, in the order it pretrained
     frames, per_panel = [], {}
     for phase in phases:
         rows = episodes[episodes["phase"] == phase]

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from qdcli.config import MODULE_NAMES, Config
+from qdcli.config import Config
 from qdcli.errors import QdError
 from qdcli.run.folder.logs import EPISODES, EVALS, read_run, run_files
 from qdcli.run.folder.run_toml import has_run_toml, read_run_toml
@@ -103,7 +103,7 @@ def pretrain_offset(run: Run) -> tuple[int, str | None]:
     = the --from pretrain run's methods.pretrain.steps x its number of modules (each
     module is one phase with its own step counter). If that run.toml is not found (the
     stored path, or a sibling of this run with the same name), falls back to this run's
-    own config methods.pretrain.steps x 5 and returns a note saying so.
+    own config methods.pretrain.steps x its modules and returns a note saying so.
     """
     src = run.meta.get("from")
     if src:
@@ -111,14 +111,15 @@ def pretrain_offset(run: Run) -> tuple[int, str | None]:
             if has_run_toml(cand):
                 toml = read_run_toml(cand)
                 if toml.config is not None:
-                    modules = toml.run.get("modules") or MODULE_NAMES
+                    modules = toml.run.get("modules") or toml.config.module_names
                     return toml.config.methods["pretrain"].steps * len(modules), None
     steps = run.config.methods["pretrain"].steps if run.config is not None else None
     where = f"pretrain run {src!r} not found" if src else "no --from run recorded"
     if steps is None:
         return 0, f"{run.name}: {where} and no methods.pretrain.steps in its config: not shifted"
-    offset = int(steps) * len(MODULE_NAMES)
+    n = len(run.config.modules)
+    offset = int(steps) * n
     return offset, (
         f"{run.name}: {where}; shifted by its config's methods.pretrain.steps x "
-        f"{len(MODULE_NAMES)} = {offset} steps"
+        f"{n} = {offset} steps"
     )

@@ -32,15 +32,18 @@ from rich.text import Text
 
 from qdcli.analysis import stats
 from qdcli.analysis.run_data import load_run, run_label
-from qdcli.config import MODULE_NAMES
 from qdcli.errors import QdError
 from qdcli.run.folder.logs import EPISODES, EVALS, read_run
 
 FORMATS = ("table", "csv", "markdown")
 LAST_FRACTION = 0.10  # obey rates: the last 10% of each seed's training steps
-OBEY = tuple(f"obey_{m}" for m in MODULE_NAMES)
 _EVAL_COLUMNS = ["seed", "phase", "map", "eval_index", "score"]
-_EPISODE_COLUMNS = ["seed", "phase", "step_end", *OBEY]
+_EPISODE_COLUMNS = ["seed", "phase", "step_end"]  # and every obey_<module> column
+
+
+def obey_columns(frame: pd.DataFrame) -> list[str]:
+    """The obey_<module> columns of an episodes frame, in the run's module order."""
+    return [c for c in frame.columns if c.startswith("obey_")]
 
 
 def final_scores(evals: pd.DataFrame) -> pd.Series:
@@ -58,8 +61,9 @@ def obey_rates(episodes: pd.DataFrame, fraction: float = LAST_FRACTION) -> dict[
     """
     last = episodes.groupby("seed")["step_end"].transform("max")
     tail = episodes[episodes["step_end"] > (1.0 - fraction) * last]
-    per_seed = tail.groupby("seed")[list(OBEY)].mean()
-    return {m: float(per_seed[c].mean()) for m, c in zip(MODULE_NAMES, OBEY, strict=True)}
+    obey = obey_columns(episodes)
+    per_seed = tail.groupby("seed")[obey].mean()
+    return {c.removeprefix("obey_"): float(per_seed[c].mean()) for c in obey}
 
 
 def _steps_per_seed(episodes: pd.DataFrame) -> int:
@@ -93,7 +97,7 @@ def _row(run, phase, evals, episodes, ci, n_boot, seed) -> dict:
         "max": float(x.max()),
         "best_seed": int(scores.idxmax()),
     }
-    rates = obey_rates(episodes) if episodes is not None else {m: math.nan for m in MODULE_NAMES}
+    rates = obey_rates(episodes) if episodes is not None else {}
     row.update({f"obey_{m}": v for m, v in rates.items()})
     row["episodes"] = int(len(episodes)) if episodes is not None else 0
     row["_scores"] = x
@@ -123,7 +127,8 @@ def summarize(
             raise QdError(f"{run.path}: evaluation logs hold no rows")
         episodes = None
         if run.method != "evaluate":
-            episodes = read_run(run.path, EPISODES, _EPISODE_COLUMNS)
+            episodes = read_run(run.path, EPISODES)
+            episodes = episodes[_EPISODE_COLUMNS + obey_columns(episodes)]
         phases = list(evals["phase"].unique()) if run.method == "pretrain" else [None]
         for phase in phases:
             ev = evals if phase is None else evals[evals["phase"] == phase]
@@ -181,7 +186,7 @@ def _ci(m: float, lo: float, hi: float, digits: int = 1) -> str:
 def display_rows(rows: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
     """Human-readable header and cells (CIs as 'mean [lo, hi]')."""
     header = ["run", "method", "seeds", "steps/seed", "eval map", "final mean [95% CI]",
-              "IQM [95% CI]", "max", "best seed", "obey " + "/".join(MODULE_NAMES),
+              "IQM [95% CI]", "max", "best seed", _obey_header(rows),
               "episodes", "agent", "P(> others)", "rank"]  # fmt: skip
     cells = []
     for _, r in rows.iterrows():
@@ -197,7 +202,7 @@ def display_rows(rows: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
                 _ci(r["iqm"], r["iqm_lo"], r["iqm_hi"]),
                 _num(r["max"]),
                 str(r["best_seed"]),
-                "/".join(_num(r[c], 2) for c in OBEY),
+                "/".join(_num(r[c], 2) for c in obey_columns(rows)),
                 f"{r['episodes']:,}",
                 r["agent"],
                 _num(r["p_beats_others"], 2),
@@ -216,7 +221,10 @@ def display_pairs(pairs: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
 # The terminal gets two narrower tables instead of one too wide for 80 columns.
 _SCORE_COLUMNS = ("run", "seeds", "steps/seed", "eval map", "final mean [95% CI]",
                   "IQM [95% CI]", "max", "best seed", "P(> others)", "rank")  # fmt: skip
-_BEHAVIOUR_COLUMNS = ("run", "method", "agent", "obey " + "/".join(MODULE_NAMES), "episodes")
+
+
+def _obey_header(rows: pd.DataFrame) -> str:
+    return "obey " + "/".join(c.removeprefix("obey_") for c in obey_columns(rows))
 
 
 def render_tables(rows: pd.DataFrame, pairs: pd.DataFrame) -> list[Table]:
@@ -224,7 +232,10 @@ def render_tables(rows: pd.DataFrame, pairs: pd.DataFrame) -> list[Table]:
     out = []
     for title, columns in (
         ("qd summary: final evaluation (seed = unit)", _SCORE_COLUMNS),
-        ("obey rates late in training (last 10% of steps), training episodes", _BEHAVIOUR_COLUMNS),
+        (
+            "obey rates late in training (last 10% of steps), training episodes",
+            ("run", "method", "agent", _obey_header(rows), "episodes"),
+        ),
     ):
         t = Table(title=title)
         keep = [header.index(c) for c in columns]

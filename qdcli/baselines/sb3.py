@@ -31,7 +31,7 @@ import gymnasium as gym
 import numpy as np
 
 from qdcli.agent.modules import StepEvents, explorer_module
-from qdcli.config import MODULE_NAMES, Config
+from qdcli.config import Config
 from qdcli.errors import QdError
 from qdcli.run.folder.logs import EPISODES, EVALS, log_path, seed_dir, write_log
 from qdcli.run.loop.episode import EpisodeTally
@@ -153,7 +153,12 @@ def run_baseline_seed(task: BaselineTask) -> None:
     finally:
         recorder.close()
         eval_env.close()
-    write_log(log_path(task.run_dir, task.seed, EPISODES), recorder.rows, EPISODES)
+    write_log(
+        log_path(task.run_dir, task.seed, EPISODES),
+        recorder.rows,
+        EPISODES,
+        task.config.module_names,
+    )
     write_log(log_path(task.run_dir, task.seed, EVALS), evals, EVALS)
 
 
@@ -194,7 +199,7 @@ class _EpisodeRecorder(gym.Wrapper):
         self._start = self.total_steps
         self._t0 = time.perf_counter()
         self._tally = EpisodeTally()
-        self._rewards = np.zeros(len(MODULE_NAMES))
+        self._rewards = np.zeros(len(self.task.config.module_names))
         m = self.model
         self._epsilon = np.nan
         if m is not None and hasattr(m, "exploration_schedule"):  # DQN: its ε at this step
@@ -221,17 +226,13 @@ class _EpisodeRecorder(gym.Wrapper):
                 self.map_cfg, (self.total_steps - self._start) * self.task.config.game.frameskip
             ),
             "reward": float(self._rewards.sum()),
-            "kills": t.kills,
-            "shots": t.shots,
-            "pickups_health": t.health,
-            "pickups_armor": t.armor,
-            "pickups_ammo": t.ammo,
+            **t.log_columns(),
             "epsilon": self._epsilon,
             "alpha": self._alpha,
             "end_reason": end_reason,
             "wall_s": time.perf_counter() - self._t0,
         }
-        for m, r in zip(MODULE_NAMES, self._rewards.tolist(), strict=True):
+        for m, r in zip(self.task.config.module_names, self._rewards.tolist(), strict=True):
             row[f"reward_{m}"] = r
         self.rows.append(row)
 

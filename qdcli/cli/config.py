@@ -59,12 +59,8 @@ def _ignore(module: ModuleConfig) -> str:
 def _reward(module: ModuleConfig) -> str:
     r = module.reward
     parts = []
-    if r.pickup:
-        parts.append(f"+{_num(r.pickup)}/pickup")
-    if r.kill:
-        parts.append(f"+{_num(r.kill)}/kill")
-    if r.shot:
-        parts.append(f"−{_num(r.shot)}/shot")
+    for event, weight in r.events.items():  # a weight per step event (qdcli/step_events.py)
+        parts.append(f"{'+' if weight >= 0 else '−'}{_num(abs(weight))}/{event}")
     if r.circle_radius:
         parts.append(f"Δdist/{_num(r.circle_scale)} (circle r={_num(r.circle_radius)})")
     if r.bump_penalty:

@@ -9,7 +9,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from qdcli.config import DEFAULT_CONFIG, MAP_NAMES
+from qdcli.config import DEFAULT_CONFIG
+from qdcli.data import map_source_names
 from qdcli.errors import QdError
 from qdcli.world import map_build as maps
 from qdcli.world.engine import check_map
@@ -56,7 +57,9 @@ def list_maps(
 
     rules = load_config(config).maps
     console = Console()
-    for name in MAP_NAMES:
+    sources = map_source_names(src)
+    # The config's maps in its order, then any other source in the folder.
+    for name in [*(m for m in rules if m in sources), *(m for m in sources if m not in rules)]:
         s = maps.map_summary(name, src)
         table = Table(
             title=f"[bold]{name}[/bold]",
@@ -97,7 +100,7 @@ def list_maps(
 
 @maps_app.command("show")
 def show(
-    name: Annotated[str, typer.Argument(help=f"One of: {', '.join(MAP_NAMES)}.")],
+    name: Annotated[str, typer.Argument(help="A map whose source is in --src (qd maps list).")],
     out: Annotated[
         Path | None, typer.Option(help="PNG file (default results/maps/NAME.png).")
     ] = None,
@@ -117,12 +120,13 @@ def check(
     src: SrcOpt = None,
 ) -> None:
     """Load a map in a child process and report whether the engine accepts it."""
-    if target in MAP_NAMES:
+    if target in map_source_names(src):
         maps.load(target, src)  # the source's own rules first (e.g. no overlapping rooms)
         path = Path(src or maps.MAP_SOURCES_DIR) / f"{target}.wad"
     elif target.endswith(".wad") or Path(target).is_file():
         path = Path(target)
     else:
-        raise QdError(f"unknown map '{target}' (known: {', '.join(MAP_NAMES)}, or a .wad path)")
+        known = ", ".join(map_source_names(src))
+        raise QdError(f"unknown map '{target}' (known: {known}, or a .wad path)")
     check_map(path, maps.LUMP)
     typer.echo(f"ok {path}")

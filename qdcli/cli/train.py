@@ -12,7 +12,7 @@ import typer
 
 from qdcli.cli.launch import PlanRow, check, print_plan, run_with_display
 from qdcli.cli.options import TRAINING, Options, resume_command, shared_options
-from qdcli.config import MAP_NAMES, MODULE_NAMES, Config, parse_score_rule
+from qdcli.config import Config, parse_score_rule
 from qdcli.errors import QdError
 from qdcli.run.bench.speed import training_speed
 from qdcli.run.folder.logs import read_run
@@ -71,7 +71,7 @@ def _train(
     method: str,
     opts: Options,
     *,
-    modules: tuple[str, ...] = MODULE_NAMES,
+    modules: tuple[str, ...] | None = None,
     from_run: Path | None = None,
     name_suffix: str = "",
 ) -> None:
@@ -87,18 +87,21 @@ def _train(
 @shared_options(*TRAINING)
 def pretrain(
     module: Annotated[
-        str, typer.Option("--module", help="ammo, health, armor, shooting, exploration, or all.")
+        str,
+        typer.Option(
+            "--module",
+            help="A module of the config (thesis: ammo, health, armor, shooting, "
+            "exploration), or all.",
+        ),
     ] = "all",
     *,
     opts: Options,
 ) -> None:
     """Pretrain single-module agents, each on its own map (bias feature on)."""
-    if module != "all" and module not in MODULE_NAMES:
-        raise QdError(
-            f"--module: unknown module {module!r} (known: {', '.join(MODULE_NAMES)}, all)"
-        )
-    modules = MODULE_NAMES if module == "all" else (module,)
-    _train("pretrain", opts, modules=modules, name_suffix=module)
+    names = opts.config_for("pretrain").module_names
+    if module != "all" and module not in names:
+        raise QdError(f"--module: unknown module {module!r} (known: {', '.join(names)}, all)")
+    _train("pretrain", opts, modules=None if module == "all" else (module,), name_suffix=module)
 
 
 @shared_options(*TRAINING)
@@ -213,7 +216,7 @@ def evaluate(
         map_cfg = custom_map(Path(map_name), lump, cfg.maps[cfg.evaluation.map])
     else:
         raise QdError(
-            f"--map: unknown map {map_name!r} (known: {', '.join(MAP_NAMES)}, or a .wad path)"
+            f"--map: unknown map {map_name!r} (known: {', '.join(cfg.maps)}, or a .wad path)"
         )
     if score is not None:  # the rule is kept in run.toml's [run] table (plan meta)
         map_cfg = replace(map_cfg, score=parse_score_rule(score))

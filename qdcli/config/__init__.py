@@ -34,16 +34,13 @@ from qdcli.config.reading import (  # noqa: F401
     override,
 )
 from qdcli.config.schema import (  # noqa: F401
-    ARBITRATORS,
     BINARY_BUTTONS,
     BUTTONS,
     DEFAULT_CONFIG,
     GRID_TYPES,
     IGNORE_OPS,
-    IGNORE_VARIABLES,
-    MAP_NAMES,
     METHOD_NAMES,
-    MODULE_NAMES,
+    SHAPING_KEYS,
     AgentConfig,
     Config,
     DistanceGrid,

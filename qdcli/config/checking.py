@@ -24,6 +24,7 @@ RESOLUTIONS = (
 )  # fmt: skip
 _LUMP_NAME = re.compile(r"[A-Za-z0-9_]{1,8}")  # WAD directory entries hold 8 bytes
 _MISSING: Any = object()
+NAME = re.compile(r"[a-z][a-z0-9_]*")  # module, map and arbitrator names
 
 
 def _show(value: object) -> str:
@@ -121,6 +122,19 @@ class _Table:
         if choices is not None and value not in choices:
             self.fail(name, f"unknown {what} {value!r} (known: {', '.join(choices)})")
         return value
+
+    def name(self, key: str, default: Any = _MISSING) -> str:
+        """A name of an open set (a module, a map, an arbitrator): lower-case letters,
+        digits and underscores, starting with a letter."""
+        value = self.string(key, default=default)
+        if not NAME.fullmatch(value):
+            self.fail(key, f"{value!r} is not a name (a-z, 0-9, _; starting with a letter)")
+        return value
+
+    def name_key(self, key: str) -> None:
+        """A key of this table that names a member of an open set (a module, a map)."""
+        if not NAME.fullmatch(key):
+            self.fail(key, "not a name (a-z, 0-9, _; starting with a letter)")
 
     def strings(self, name: str, *, choices=None, what="value", nonempty=False) -> tuple[str, ...]:
         value = self.raw(name)

@@ -9,7 +9,6 @@ from typing import Any
 from qdcli.config.checking import _Table
 from qdcli.config.schema import (
     METHOD_NAMES,
-    MODULE_NAMES,
     ExperimentConfig,
     ExperimentRun,
 )
@@ -56,7 +55,9 @@ def _settings(t: _Table, run_name: str) -> dict[str, Any]:
     return out
 
 
-def _experiment_run(t: _Table, seeds: int, map_names: tuple[str, ...]) -> ExperimentRun:
+def _experiment_run(
+    t: _Table, seeds: int, map_names: tuple[str, ...], module_names: tuple[str, ...]
+) -> ExperimentRun:
     t.only(
         "name", "method", "seeds", "steps", "modules", "from", "weights", "map", "episodes", "set"
     )
@@ -84,9 +85,9 @@ def _experiment_run(t: _Table, seeds: int, map_names: tuple[str, ...]) -> Experi
         method=method,
         seeds=t.integer("seeds", lo=1, default=seeds),
         steps=t.integer("steps", lo=0) if "steps" in t.data else None,
-        modules=t.strings("modules", choices=MODULE_NAMES, what="module", nonempty=True)
+        modules=t.strings("modules", choices=module_names, what="module", nonempty=True)
         if "modules" in t.data
-        else MODULE_NAMES,
+        else module_names,
         from_run=t.string("from") if "from" in t.data else None,
         weights=t.string("weights") if "weights" in t.data else None,
         map=t.string("map", choices=map_names, what="map") if "map" in t.data else None,
@@ -95,7 +96,9 @@ def _experiment_run(t: _Table, seeds: int, map_names: tuple[str, ...]) -> Experi
     )
 
 
-def _experiment(t: _Table, seeds: int, map_names: tuple[str, ...]) -> ExperimentConfig:
+def _experiment(
+    t: _Table, seeds: int, map_names: tuple[str, ...], module_names: tuple[str, ...]
+) -> ExperimentConfig:
     t.only("name", "seeds", "steps_per_s", "eval_episode_steps", "runs")
     name = _run_name(t, "name", "folder name")
     seeds = t.integer("seeds", lo=1, default=seeds)
@@ -104,7 +107,7 @@ def _experiment(t: _Table, seeds: int, map_names: tuple[str, ...]) -> Experiment
     tables = t.tables("runs")
     if not tables:
         t.fail("runs", "must list at least one run ([[experiment.runs]])")
-    runs = [_experiment_run(rt, seeds, map_names) for rt in tables]
+    runs = [_experiment_run(rt, seeds, map_names, module_names) for rt in tables]
     by_name: dict[str, ExperimentRun] = {}
     for rt, run in zip(tables, runs, strict=True):
         if run.name in by_name:
@@ -120,7 +123,7 @@ def _experiment(t: _Table, seeds: int, map_names: tuple[str, ...]) -> Experiment
             rt.fail(key, f"no run named {dep!r} in the grid (runs: {', '.join(by_name)})")
         if key == "from" and src.method != "pretrain":
             rt.fail(key, f"{dep!r} is a {src.method} run; finetuning starts from a pretrain run")
-        if key == "from" and set(src.modules) != set(MODULE_NAMES):
+        if key == "from" and set(src.modules) != set(module_names):
             rt.fail(key, f"{dep!r} pretrains only {', '.join(src.modules)}; finetuning needs all")
         if key == "weights" and src.method == "evaluate":
             rt.fail(key, f"{dep!r} is an evaluate run: it has no weights")

@@ -16,7 +16,6 @@ from qdcli.config.experiment_grid import (
 from qdcli.config.schema import (
     DEFAULT_CONFIG,
     METHOD_NAMES,
-    MODULE_NAMES,
     Config,
 )
 from qdcli.config.sections import (
@@ -56,19 +55,26 @@ def config_from_dict(data: dict[str, Any], origin: str, source: str | None = Non
     game = _game(top.table("game"))
     agent = _agent(top.table("agent"))
 
+    # Modules and maps are open sets: whatever the file's tables name, in its order.
     modules_t = top.table("modules")
-    modules_t.only(*MODULE_NAMES)
-    modules = {name: _module(modules_t.table(name), name) for name in MODULE_NAMES}
+    for name in modules_t.data:
+        modules_t.name_key(name)
+    modules = {name: _module(modules_t.table(name), name) for name in modules_t.data}
+    if not modules:
+        top.fail("modules", "must define at least one module")
+    module_names = tuple(modules)
 
     maps_t = top.table("maps")
+    for name in maps_t.data:
+        maps_t.name_key(name)
     maps = {name: _map(maps_t.table(name), name) for name in maps_t.data}
     map_names = tuple(maps)
     if not maps:
         top.fail("maps", "must define at least one map")
 
     pretrain_t = top.table("pretrain_maps")
-    pretrain_t.only(*MODULE_NAMES)
-    pretrain_maps = {m: pretrain_t.string(m, choices=map_names, what="map") for m in MODULE_NAMES}
+    pretrain_t.only(*module_names)
+    pretrain_maps = {m: pretrain_t.string(m, choices=map_names, what="map") for m in module_names}
 
     methods_t = top.table("methods")
     methods_t.only(*METHOD_NAMES)
@@ -88,7 +94,7 @@ def config_from_dict(data: dict[str, Any], origin: str, source: str | None = Non
     )
     if "experiment" not in data:
         return cfg
-    experiment = _experiment(top.table("experiment"), seeds, map_names)
+    experiment = _experiment(top.table("experiment"), seeds, map_names, module_names)
     for i, run in enumerate(experiment.runs):
         if run.settings:  # each run's changes, validated like the file itself
             where = _settings_origin(_Table(origin, f"experiment.runs[{i}]", {}), run.name)

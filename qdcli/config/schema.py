@@ -7,19 +7,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 BUTTONS = ("ATTACK", "TURN_LEFT", "TURN_RIGHT", "MOVE_RIGHT", "MOVE_LEFT", "MOVE_FORWARD")
-MODULE_NAMES = ("ammo", "health", "armor", "shooting", "exploration")
-MAP_NAMES = (
-    "health_gathering",
-    "ammo_gathering",
-    "armor_gathering",
-    "shooting_practice",
-    "navigation_practice",
-    "deathmatch_practice",
-    "validation",
-)
 METHOD_NAMES = ("pretrain", "train", "rotate", "finetune", "finetune_rotate", "finetune_modules")
-# How modules combine into one agent (qdcli.agent.arbitrators); the first is the thesis's.
-ARBITRATORS = ("q_decomposition", "modular_q", "top_q", "monolithic")
 # ViZDoom's binary buttons (vizdoom.Button without the *_DELTA ones): the agent's
 # actions are one-hot button presses, so only these make sense as actions.
 BINARY_BUTTONS = (
@@ -32,7 +20,6 @@ BINARY_BUTTONS = (
     "DROP_SELECTED_WEAPON", "ACTIVATE_SELECTED_ITEM", "SELECT_NEXT_ITEM",
     "SELECT_PREV_ITEM", "DROP_SELECTED_ITEM",
 )  # fmt: skip
-IGNORE_VARIABLES = ("health", "armor", "shells")
 IGNORE_OPS = (">=", "<=")
 GRID_TYPES = ("object", "distance")
 DEFAULT_CONFIG = "thesis"  # a shipped config name
@@ -76,9 +63,10 @@ class IgnoreRule:
 
 @dataclass(frozen=True)
 class RewardConfig:
-    pickup: float = 0.0  # per pickup of one of the module's kinds
-    kill: float = 0.0  # per monster killed
-    shot: float = 0.0  # per shell spent (a penalty: positive number, subtracted)
+    """A module's reward per step: Σ weight x count over the step events it weighs
+    (qdcli/step_events.py; e.g. {"kills": 100, "shots": -10}), plus the shaping terms."""
+
+    events: dict[str, float] = field(default_factory=dict)  # event name -> weight per count
     living: float = 0.0  # per step (a penalty: positive number, subtracted)
     circle_radius: float = 0.0  # exploration displacement circle; 0 = no circle reward
     circle_scale: float = 100.0  # reward = change in distance to the centre / scale
@@ -86,9 +74,12 @@ class RewardConfig:
     bump_penalty: float = 0.0  # per step with a bump (positive number, subtracted)
 
 
+SHAPING_KEYS = ("living", "circle_radius", "circle_scale", "bump_threshold", "bump_penalty")
+
+
 @dataclass(frozen=True)
 class ModuleConfig:
-    name: str  # one of MODULE_NAMES
+    name: str  # its key in the config's [modules] table
     grid: ObjectGrid | DistanceGrid
     ignore: tuple[IgnoreRule, ...]
     reward: RewardConfig
@@ -157,7 +148,7 @@ class AgentConfig:
     # α=0.5 and several active binary features one update overshoots its target and
     # the weights diverge (measured: |w| ~ 1e110 after 30k health steps).
     normalize_alpha: bool = True
-    arbitrator: str = "q_decomposition"  # one of ARBITRATORS (qdcli.agent.arbitrators)
+    arbitrator: str = "q_decomposition"  # a name in qdcli.agent.arbitrators.ARBITRATORS
 
 
 @dataclass(frozen=True)
@@ -198,9 +189,18 @@ class Config:
     checkpoint_every: int  # learning steps between checkpoints
     game: GameConfig
     agent: AgentConfig
-    modules: dict[str, ModuleConfig]  # keyed by name, in MODULE_NAMES order
+    modules: dict[str, ModuleConfig]  # keyed by name, in the file's order (the agent's)
     maps: dict[str, MapConfig]
     pretrain_maps: dict[str, str]  # module name -> its single-task map
     methods: dict[str, MethodConfig]
     evaluation: EvalConfig
     experiment: ExperimentConfig | None = field(default=None, compare=False)
+
+    @property
+    def module_names(self) -> tuple[str, ...]:
+        """The config's modules, in its order: the agent's module order."""
+        return tuple(self.modules)
+
+    @property
+    def map_names(self) -> tuple[str, ...]:
+        return tuple(self.maps)

@@ -7,11 +7,10 @@ import math
 
 from qdcli.config.checking import _LUMP_NAME, RESOLUTIONS, _show, _Table
 from qdcli.config.schema import (
-    ARBITRATORS,
     BINARY_BUTTONS,
     GRID_TYPES,
     IGNORE_OPS,
-    IGNORE_VARIABLES,
+    SHAPING_KEYS,
     AgentConfig,
     DistanceGrid,
     EvalConfig,
@@ -26,7 +25,8 @@ from qdcli.config.schema import (
     ScoreRule,
 )
 from qdcli.errors import QdError
-from qdcli.observation import END_REASONS, KIND_BY_CONFIG_NAME
+from qdcli.observation import END_REASONS, KIND_BY_CONFIG_NAME, PICKUP_EVENT_BY_KIND, VARIABLES
+from qdcli.step_events import EVENT_NAMES
 
 
 def _game(t: _Table) -> GameConfig:
@@ -46,7 +46,7 @@ def _agent(t: _Table) -> AgentConfig:
         gamma=t.number("gamma", lo=0, hi=1),
         init_weight=t.number("init_weight"),
         normalize_alpha=t.boolean("normalize_alpha"),
-        arbitrator=t.string("arbitrator", choices=ARBITRATORS, what="arbitrator"),
+        arbitrator=t.name("arbitrator"),  # checked against the registry (agent/arbitrators.py)
     )
 
 
@@ -74,7 +74,7 @@ def _grid(t: _Table) -> ObjectGrid | DistanceGrid:
 def _ignore_rule(t: _Table, module_kinds: tuple[str, ...]) -> IgnoreRule:
     t.only("variable", "op", "threshold", "kinds")
     return IgnoreRule(
-        variable=t.string("variable", choices=IGNORE_VARIABLES, what="variable"),
+        variable=t.string("variable", choices=VARIABLES, what="game variable"),
         op=t.string("op", choices=IGNORE_OPS, what="op"),
         threshold=t.number("threshold"),
         # Only kinds the module sees can be hidden from it; [] = all of them.
@@ -82,14 +82,34 @@ def _ignore_rule(t: _Table, module_kinds: tuple[str, ...]) -> IgnoreRule:
     )
 
 
-def _reward(t: _Table) -> RewardConfig:
-    t.only(*RewardConfig.__dataclass_fields__)
+# The thesis-era reward keys (before step_events.py), read into event weights so that
+# older configs and run.toml files still load: `pickup` weighs the pickup events of the
+# module's kinds, `kill` kills, `shot` (a positive penalty) shots.
+_LEGACY_REWARD_KEYS = ("pickup", "kill", "shot")
+
+
+def _reward(t: _Table, kinds: tuple[str, ...]) -> RewardConfig:
+    t.only(*EVENT_NAMES, *SHAPING_KEYS, *_LEGACY_REWARD_KEYS)
     d = RewardConfig()
+    events = {e: t.number(e) for e in EVENT_NAMES if e in t.data}
+    legacy: dict[str, float] = {}
+    if "pickup" in t.data:
+        pickup = t.number("pickup")
+        for kind in kinds:
+            event = KIND_BY_CONFIG_NAME[kind]
+            if event in PICKUP_EVENT_BY_KIND:
+                legacy[PICKUP_EVENT_BY_KIND[event]] = pickup
+    if "kill" in t.data:
+        legacy["kills"] = t.number("kill")
+    if "shot" in t.data:
+        legacy["shots"] = -t.number("shot", lo=0)
+    for event, weight in legacy.items():
+        if event in events:
+            t.fail(event, "given twice (also by an older key: pickup, kill or shot)")
+        events[event] = weight
     # Penalties are positive numbers that get subtracted: a negative one is a sign slip.
     return RewardConfig(
-        pickup=t.number("pickup", default=d.pickup),
-        kill=t.number("kill", default=d.kill),
-        shot=t.number("shot", lo=0, default=d.shot),
+        events={e: w for e, w in sorted(events.items(), key=lambda i: EVENT_NAMES.index(i[0]))},
         living=t.number("living", lo=0, default=d.living),
         circle_radius=t.number("circle_radius", lo=0, default=d.circle_radius),
         circle_scale=t.number("circle_scale", above=0, default=d.circle_scale),
@@ -105,7 +125,8 @@ def _module(t: _Table, name: str) -> ModuleConfig:
     ignore = tuple(_ignore_rule(rule, kinds) for rule in t.tables("ignore"))
     if ignore and isinstance(grid, DistanceGrid):
         t.fail("ignore", "a distance-grid module sees no objects, so it takes no ignore rules")
-    return ModuleConfig(name=name, grid=grid, ignore=ignore, reward=_reward(t.table("reward", {})))
+    reward = _reward(t.table("reward", {}), kinds)
+    return ModuleConfig(name=name, grid=grid, ignore=ignore, reward=reward)
 
 
 def _score(t: _Table) -> ScoreRule:

@@ -7,10 +7,10 @@ from typing import Any
 import tomli_w
 
 from qdcli.config.schema import (
+    SHAPING_KEYS,
     Config,
     DistanceGrid,
     ObjectGrid,
-    RewardConfig,
     Schedule,
     ScoreRule,
 )
@@ -70,7 +70,7 @@ def config_to_dict(cfg: Config) -> dict[str, Any]:
                     }
                     for r in m.ignore
                 ],
-                "reward": {k: getattr(m.reward, k) for k in RewardConfig.__dataclass_fields__},
+                "reward": {**m.reward.events, **{k: getattr(m.reward, k) for k in SHAPING_KEYS}},
             }
             for name, m in cfg.modules.items()
         },

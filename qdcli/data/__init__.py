@@ -54,6 +54,12 @@ def shipped_config(name: str) -> Path:
     return path
 
 
+def map_source_names(folder: Path | None = None) -> tuple[str, ...]:
+    """The maps whose sources (`<name>.toml`) are in `folder` (default: the shipped
+    maps), sorted: maps are an open set, whatever sources a folder holds."""
+    return tuple(sorted(p.stem for p in Path(folder or maps_dir()).glob("*.toml")))
+
+
 def _shipped_files() -> list[tuple[Path, str]]:
     """(file, its path under a copy's folder) of every config, map source and WAD."""
     out = [(p, f"experiments/{p.name}") for p in sorted(experiments_dir().glob("*.toml"))]

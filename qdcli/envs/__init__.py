@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from qdcli.config import MAP_NAMES
-
 NAMESPACE = "qd"
 
 
@@ -24,6 +22,12 @@ def env_name(map_name: str) -> str:
     return "".join(part.capitalize() for part in map_name.split("_"))
 
 
+# The shipped maps (tests/test_envs.py checks this against the package data's sources):
+# registered when gymnasium is imported, before any package data is read.
+MAP_NAMES = (
+    "health_gathering", "ammo_gathering", "armor_gathering", "shooting_practice",
+    "navigation_practice", "deathmatch_practice", "validation",
+)  # fmt: skip
 ENV_IDS: dict[str, str] = {m: f"{NAMESPACE}/{env_name(m)}-v0" for m in MAP_NAMES}
 MO_ENV_IDS: dict[str, str] = {m: f"{NAMESPACE}/{env_name(m)}-mo-v0" for m in MAP_NAMES}
 

@@ -8,14 +8,14 @@ into features and rewards, exactly as the runner does.
   tics, in the config's order (thesis: ATTACK, TURN_LEFT, TURN_RIGHT, MOVE_RIGHT,
   MOVE_LEFT, MOVE_FORWARD).
 - observation, obs_type="features" (default): MultiBinary(n), the five modules' binary
-  features (thesis 5.1) concatenated in MODULE_NAMES order (n = 330 with the thesis
+  features (thesis 5.1) concatenated in the config's module order (n = 330 with the thesis
   config: 72 + 72 + 72 + 60 + 54; 335 with bias=True); `feature_slices` and
   info["module_features"] split it per module.
   obs_type="rgb": the screen, Box(0, 255, (H, W, 3), uint8) (120 x 160 x 3 at the
   config's RES_160X120). The terminal observation has no state: no features (but the
   bias ones) and a black screen.
 - reward: the sum of the five module rewards (Table 1); info["reward_vector"] holds the
-  five, float64, in MODULE_NAMES order.
+  five, float64, in the config's module order.
 - terminated: the map ended by its own rule (death, all items, all enemies, no ammo);
   truncated: its timeout (`maps.<map>.timeout` tics). info["end_reason"] says which.
 - reset(seed=s): episode k after it (k = 0, 1, ... until the next seeded reset) is
@@ -34,7 +34,7 @@ import gymnasium as gym
 import numpy as np
 
 from qdcli.agent.modules import build_modules, step_events
-from qdcli.config import DEFAULT_CONFIG, MODULE_NAMES, Config, load_config
+from qdcli.config import DEFAULT_CONFIG, Config, load_config
 from qdcli.errors import QdError
 from qdcli.observation import Observation
 from qdcli.world.session import GameSession, episode_seed, ray_spec
@@ -73,16 +73,13 @@ class DoomEnv(gym.Env):
             raise QdError(f"obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise QdError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        missing = [m for m in MODULE_NAMES if m not in cfg.modules]
-        if missing:
-            raise QdError(f"{cfg.source}: the environment needs all five modules, lacks {missing}")
         self.config = cfg
         self.map_name = map_name
         self.obs_type = obs_type
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": TICS_PER_SECOND / cfg.game.frameskip}
 
-        self.modules = build_modules(cfg.modules, MODULE_NAMES, cfg.game.fov, bias)
+        self.modules = build_modules(cfg.modules, cfg.module_names, cfg.game.fov, bias)
         offsets = np.cumsum([0] + [m.n_features for m in self.modules])
         self.feature_slices: dict[str, slice] = {
             m.name: slice(int(a), int(b))
@@ -90,7 +87,6 @@ class DoomEnv(gym.Env):
         }
         self._offsets = [int(a) for a in offsets[:-1]]
         self._n_features = int(offsets[-1])
-        self._attack = cfg.game.actions.index("ATTACK") if "ATTACK" in cfg.game.actions else -1
 
         self.action_space = gym.spaces.Discrete(len(cfg.game.actions))
         self._screen = obs_type == "rgb" or render_mode == "rgb_array"
@@ -142,7 +138,7 @@ class DoomEnv(gym.Env):
             raise QdError(f"action must be in 0..{self.action_space.n - 1}, got {action!r}")
         prev = self._obs
         obs = self.session.step(a)
-        ev = step_events(prev, obs, a, self._attack)
+        ev = step_events(prev, obs)
         rewards = np.array([m.reward(prev, obs, ev) for m in self.modules], np.float64)
         self._obs = obs
         flat = self._features(obs)

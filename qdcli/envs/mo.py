@@ -11,20 +11,20 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from qdcli.config import MODULE_NAMES
 from qdcli.envs.doom_env import DoomEnv
 
 
 class MODoomEnv(DoomEnv):
-    """DoomEnv whose reward is float32 (5,): the ammo, health, armor, shooting and
-    exploration rewards (MODULE_NAMES order; info["reward_vector"] has them in float64)."""
-
-    reward_names = MODULE_NAMES
+    """DoomEnv whose reward is float32 (modules,): every module's reward, in the config's
+    module order (the thesis's five: ammo, health, armor, shooting, exploration;
+    info["reward_vector"] has them in float64)."""
 
     def __init__(self, map_name: str, **kwargs) -> None:
         super().__init__(map_name, **kwargs)
-        self.reward_space = gym.spaces.Box(-np.inf, np.inf, (len(MODULE_NAMES),), np.float32)
-        self.reward_dim = len(MODULE_NAMES)
+        self.reward_names = self.config.module_names
+        n = len(self.reward_names)
+        self.reward_space = gym.spaces.Box(-np.inf, np.inf, (n,), np.float32)
+        self.reward_dim = n
 
     def _reward(self, rewards: np.ndarray) -> np.ndarray:
         return rewards.astype(np.float32)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import vizdoom
 
-from qdcli import config
+from qdcli import config, observation
 from qdcli.errors import QdError
 from qdcli.world.decorate import SHOT_COUNTER_SLOT
 from qdcli.world.engine_guard import guard_engines
@@ -29,20 +29,18 @@ from qdcli.world.wad import check_map_lump
 SHOTS_VARIABLE = f"AMMO{SHOT_COUNTER_SLOT}"
 """Shots fired this episode: our maps' shot counter, read as the ammo of its weapon slot."""
 
-GAME_VARIABLES = (
-    "HEALTH",
-    "ARMOR",
-    "AMMO3",  # shells
-    "KILLCOUNT",
-    "POSITION_X",
-    "POSITION_Y",
-    "ANGLE",
-    "SELECTED_WEAPON",
-    "DEAD",
-    "ITEMCOUNT",
-    SHOTS_VARIABLE,
-)
-"""Game variables every game reports, in this order (`game.get_state().game_variables`)."""
+
+def engine_variable(name: str) -> str:
+    """The ViZDoom GameVariable of an observation.GAME_VARIABLES row's `engine` name."""
+    return SHOTS_VARIABLE if name == "SHOT_COUNTER" else name
+
+
+AGENT_VARIABLES = tuple(engine_variable(v.engine) for v in observation.GAME_VARIABLES)
+"""The engine variables of observation.GAME_VARIABLES, in its order."""
+
+GAME_VARIABLES = (*AGENT_VARIABLES, "SELECTED_WEAPON", "DEAD", "ITEMCOUNT")
+"""Game variables every game reports, in this order (`game.get_state().game_variables`):
+the agent's, then those the engine checks read."""
 
 CHECK_TICS = 10
 """Tics a child process runs a map for in `check_map` (spawners and tickers act at tic 0-1)."""

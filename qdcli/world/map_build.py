@@ -12,8 +12,7 @@ from collections import Counter
 from pathlib import Path
 
 from qdcli.atomic import write_bytes
-from qdcli.config import MAP_NAMES
-from qdcli.data import maps_dir
+from qdcli.data import map_source_names, maps_dir
 from qdcli.errors import QdError
 from qdcli.world import decorate
 from qdcli.world.decorate import DOOMEDNUM, START_TID
@@ -38,10 +37,11 @@ def _doomednum(actor: str) -> int:
 
 
 def source_path(name: str, src_dir: str | Path | None = None) -> Path:
-    """<src_dir>/<name>.toml (default: the shipped maps) for a known map name; QdError
-    listing the names otherwise."""
-    if name not in MAP_NAMES:
-        raise QdError(f"unknown map '{name}' (known: {', '.join(MAP_NAMES)})")
+    """<src_dir>/<name>.toml (default: the shipped maps) for a map whose source is there;
+    QdError listing the names otherwise."""
+    names = map_source_names(Path(src_dir or MAP_SOURCES_DIR))
+    if name not in names:
+        raise QdError(f"unknown map '{name}' (known: {', '.join(names)})")
     return Path(src_dir or MAP_SOURCES_DIR) / f"{name}.toml"
 
 
@@ -130,12 +130,12 @@ def build_map(name: str, src_dir: str | Path | None = None) -> bytes:
 
 
 def build_all(
-    out_dir: str | Path | None = None, names=MAP_NAMES, src_dir: str | Path | None = None
+    out_dir: str | Path | None = None, names=None, src_dir: str | Path | None = None
 ) -> list[Path]:
     """Build every map of `src_dir` (default: the shipped maps) into out_dir/<name>.wad
     (default: beside its source); returns the paths written."""
     out = []
-    for name in names:
+    for name in names or map_source_names(Path(src_dir or MAP_SOURCES_DIR)):
         path = Path(out_dir or src_dir or MAP_SOURCES_DIR) / f"{name}.wad"
         write_bytes(path, build_map(name, src_dir))
         out.append(path)

@@ -18,9 +18,14 @@ from qdcli.config import Config, DistanceGrid, GameConfig, MapConfig
 from qdcli.data import data_root
 from qdcli.errors import EngineCrash, QdError
 from qdcli.observation import (
+    ANGLE,
+    GAME_VARIABLES,
     KIND_BY_ACTOR,
+    SHELLS,
     Observation,
     VisibleObjects,
+    X,
+    Y,
     observation,
     visible_objects,
 )
@@ -29,8 +34,7 @@ from qdcli.world.engine_state import NO_DEPTH, NO_ROWS, depth_rays, object_geome
 
 # The game variables we read, in observation.VARIABLES's order (engine.create_game
 # registers them).
-_VARS = ("HEALTH", "ARMOR", "AMMO3", "KILLCOUNT", "POSITION_X", "POSITION_Y", "ANGLE")
-_VARS += (engine.SHOTS_VARIABLE,)
+_VARS = engine.AGENT_VARIABLES
 
 # docs/engine.md: the depth buffer holds perpendicular distance / 7.2 map units (uint8).
 DEPTH_UNITS_PER_VALUE = 7.2
@@ -64,10 +68,14 @@ class RaySpec:
 
 
 def ray_spec(cfg: Config) -> RaySpec | None:
-    """The depth rays a config's sessions sample: those of the exploration module's
-    distance grid, or none (no depth buffer) when it has an object grid."""
-    grid = cfg.modules["exploration"].grid
-    return RaySpec(grid.rays, grid.row) if isinstance(grid, DistanceGrid) else None
+    """The depth rays a config's sessions sample: those of its distance-grid modules
+    (which must agree), or none (no depth buffer) when it has none."""
+    specs = {
+        (m.grid.rays, m.grid.row) for m in cfg.modules.values() if isinstance(m.grid, DistanceGrid)
+    }
+    if len(specs) > 1:
+        raise QdError(f"{cfg.source}: distance-grid modules must share rays and row, got {specs}")
+    return RaySpec(*specs.pop()) if specs else None
 
 
 def resolve_wad(map_cfg: MapConfig) -> Path:
@@ -238,11 +246,15 @@ class GameSession:
         if state is None:
             return self._terminal(self._end_reason())
         variables, rows, depth = self.read_state(state)
-        health, armor, shells, kills, x, y, angle, shots = self._pick_vars(variables.tolist())
-        shells = int(shells)
-        done = self.ends_on_no_ammo and shells <= 0
+        values = [
+            int(x) if integer else x
+            for x, integer in zip(self._pick_vars(variables.tolist()), _INTEGER, strict=True)
+        ]
+        done = self.ends_on_no_ammo and values[SHELLS] <= 0
         objects = (
-            visible_objects(*object_geometry(rows, x, y, angle)) if rows.shape[0] else _NO_OBJECTS
+            visible_objects(*object_geometry(rows, values[X], values[Y], values[ANGLE]))
+            if rows.shape[0]
+            else _NO_OBJECTS
         )
         rays = _NO_RAYS
         if self._rays:
@@ -252,10 +264,7 @@ class GameSession:
                 if depth.dtype == np.uint8
                 else depth.take(self.ray_pixels).astype(np.float32) * DEPTH_UNITS_PER_VALUE
             )
-        return observation(
-            self._step, health, armor, shells, int(kills), x, y, angle, int(shots),
-            objects, rays, done, "no_ammo" if done else None,
-        )  # fmt: skip
+        return observation(self._step, *values, objects, rays, done, "no_ammo" if done else None)
 
     def depth_like(self) -> np.ndarray:
         """A blank depth buffer of this session's shape and type."""
@@ -282,20 +291,12 @@ class GameSession:
 
     def _terminal(self, reason: str) -> Observation:
         g = self.game
-        gv = vzd.GameVariable
-        return Observation(
-            step=self._step,
-            health=g.get_game_variable(gv.HEALTH),
-            armor=g.get_game_variable(gv.ARMOR),
-            shells=int(g.get_game_variable(gv.AMMO3)),
-            kills=int(g.get_game_variable(gv.KILLCOUNT)),
-            x=g.get_game_variable(gv.POSITION_X),
-            y=g.get_game_variable(gv.POSITION_Y),
-            angle=g.get_game_variable(gv.ANGLE),
-            shots=int(g.get_game_variable(getattr(gv, engine.SHOTS_VARIABLE))),
-            done=True,
-            end_reason=reason,
-        )
+        values = {
+            v.name: int(x) if v.integer else x
+            for v, name in zip(GAME_VARIABLES, _VARS, strict=True)
+            for x in (g.get_game_variable(getattr(vzd.GameVariable, name)),)
+        }
+        return Observation(step=self._step, **values, done=True, end_reason=reason)
 
     def _end_reason(self) -> str:
         g = self.game
@@ -319,4 +320,5 @@ def _ray_pixels(spec: RaySpec, h: int, w: int) -> np.ndarray:
 
 
 _NO_OBJECTS = VisibleObjects.empty()
+_INTEGER = tuple(v.integer for v in GAME_VARIABLES)
 _NO_RAYS = np.zeros(0, np.float32)

@@ -32,7 +32,7 @@ import numpy as np
 from qdcli.agent.build import build_agent
 from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modules import build_modules, features_of
-from qdcli.config import MODULE_NAMES, Config
+from qdcli.config import Config
 from qdcli.errors import QdError
 from qdcli.run.loop.compiled_steps import CompiledSteps, engine_step
 from qdcli.world import engine
@@ -77,7 +77,7 @@ def bench_engine(cfg: Config, map_name: str, steps: int, core: int) -> float:
 def bench_session(cfg: Config, map_name: str, steps: int, core: int) -> tuple[float, float]:
     """(steps/s, median µs per step of the compiled step) of the game session with all
     five modules' rewards and features, acting at random (a frozen agent with ε = 1)."""
-    modules = build_modules(cfg.modules, MODULE_NAMES, cfg.game.fov, False)
+    modules = build_modules(cfg.modules, cfg.module_names, cfg.game.fov, False)
     agent = build_agent(cfg, modules, np.random.default_rng(0))
     rng = np.random.default_rng(0)
     costs = []

@@ -27,8 +27,8 @@ import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
 from qdcli.atomic import write_bytes
-from qdcli.config import MODULE_NAMES
 from qdcli.errors import QdError
+from qdcli.step_events import EVENTS
 
 EPISODES = "episodes"
 EVALS = "evals"
@@ -40,33 +40,35 @@ _ID_FIELDS = [
     pa.field("phase", pa.string()),  # the module being pretrained, else the method
 ]
 
-EPISODE_SCHEMA = pa.schema(
-    _ID_FIELDS
-    + [
-        pa.field("episode", pa.int64()),  # index within the seed, across phases
-        pa.field("map", pa.string()),
-        pa.field("step_start", pa.int64()),  # learning steps done before this episode
-        pa.field("step_end", pa.int64()),
-        pa.field("steps", pa.int64()),
-        pa.field("score", pa.float64()),  # the map's score rule
-        pa.field("reward", pa.float64()),  # sum over modules
-    ]
-    + [pa.field(f"reward_{m}", pa.float64()) for m in MODULE_NAMES]  # NaN: module absent
-    + [
-        pa.field("kills", pa.int64()),
-        pa.field("shots", pa.int64()),
-        pa.field("pickups_health", pa.int64()),
-        pa.field("pickups_armor", pa.int64()),
-        pa.field("pickups_ammo", pa.int64()),
-        pa.field("epsilon", pa.float64()),  # at the episode's first step
-        pa.field("alpha", pa.float64()),
-    ]
-    + [pa.field(f"obey_{m}", pa.float64()) for m in MODULE_NAMES]  # NaN: never had signal
-    + [
-        pa.field("end_reason", pa.string()),
-        pa.field("wall_s", pa.float64()),
-    ]
-)
+
+def episode_schema(modules: Sequence[str]) -> pa.Schema:
+    """The episodes table of a run whose agent has `modules` (in its order): a reward and
+    an obey column per module, a column per step event (step_events.EVENTS)."""
+    return pa.schema(
+        _ID_FIELDS
+        + [
+            pa.field("episode", pa.int64()),  # index within the seed, across phases
+            pa.field("map", pa.string()),
+            pa.field("step_start", pa.int64()),  # learning steps done before this episode
+            pa.field("step_end", pa.int64()),
+            pa.field("steps", pa.int64()),
+            pa.field("score", pa.float64()),  # the map's score rule
+            pa.field("reward", pa.float64()),  # sum over modules
+        ]
+        + [pa.field(f"reward_{m}", pa.float64()) for m in modules]  # NaN: module absent
+        # Step events: whole counts, except those a float variable's fall counts.
+        + [pa.field(e.name, pa.float64() if e.rule == "fall" else pa.int64()) for e in EVENTS]
+        + [
+            pa.field("epsilon", pa.float64()),  # at the episode's first step
+            pa.field("alpha", pa.float64()),
+        ]
+        + [pa.field(f"obey_{m}", pa.float64()) for m in modules]  # NaN: never had signal
+        + [
+            pa.field("end_reason", pa.string()),
+            pa.field("wall_s", pa.float64()),
+        ]
+    )
+
 
 EVAL_SCHEMA = pa.schema(
     _ID_FIELDS
@@ -83,7 +85,6 @@ EVAL_SCHEMA = pa.schema(
     ]
 )
 
-SCHEMAS = {EPISODES: EPISODE_SCHEMA, EVALS: EVAL_SCHEMA}
 
 # Columns that legitimately differ between two identical runs.
 WALL_CLOCK_COLUMNS = ("wall_s",)
@@ -97,13 +98,29 @@ def log_path(run_dir: Path, seed: int, table: str) -> Path:
     return seed_dir(run_dir, seed) / f"{table}.parquet"
 
 
-def rows_to_table(rows: Sequence[dict], table: str) -> pa.Table:
-    """Tidy rows (dicts keyed by column) -> a pyarrow Table with the fixed schema.
+def modules_of(rows: Sequence[dict]) -> list[str]:
+    """The modules whose reward or obey columns the rows carry, in first-seen order."""
+    found: dict[str, None] = {}
+    for row in rows:
+        for key in row:
+            for prefix in ("reward_", "obey_"):
+                if key.startswith(prefix):
+                    found[key.removeprefix(prefix)] = None
+    return list(found)
 
+
+def schema_of(table: str, modules: Sequence[str]) -> pa.Schema:
+    return episode_schema(modules) if table == EPISODES else EVAL_SCHEMA
+
+
+def rows_to_table(rows: Sequence[dict], table: str, modules: Sequence[str] | None = None):
+    """Tidy rows (dicts keyed by column) -> a pyarrow Table with the run's schema.
+
+    modules: the agent's modules (default: those the rows have reward columns for).
     Missing per-module columns become NaN; unknown keys are an error (a typo in the
     runner would otherwise vanish silently).
     """
-    schema = SCHEMAS[table]
+    schema = schema_of(table, modules_of(rows) if modules is None else modules)
     names = set(schema.names)
     columns: dict[str, list] = {name: [] for name in schema.names}
     for row in rows:
@@ -118,10 +135,12 @@ def rows_to_table(rows: Sequence[dict], table: str) -> pa.Table:
     return pa.table(columns, schema=schema)
 
 
-def write_log(path: Path, rows: Sequence[dict], table: str) -> None:
+def write_log(
+    path: Path, rows: Sequence[dict], table: str, modules: Sequence[str] | None = None
+) -> None:
     """Write all rows of one seed's table at once (atomically)."""
     sink = pa.BufferOutputStream()
-    pq.write_table(rows_to_table(rows, table), sink, compression="zstd")
+    pq.write_table(rows_to_table(rows, table, modules), sink, compression="zstd")
     write_bytes(path, sink.getvalue().to_pybytes())
 
 
@@ -152,8 +171,12 @@ def read_run(
             raise QdError(f"{d}: no {table} logs (expected {d}/seed=<k>/{table}.parquet)")
         files += found
     try:
-        dataset = ds.dataset([str(f) for f in files], format="parquet", schema=SCHEMAS[table])
-        return dataset.to_table(columns=list(columns) if columns else None).to_pandas()
+        # Runs differ in their module columns (and older runs lack newer event columns):
+        # one schema of them all, each file's missing columns null.
+        schema = pa.unify_schemas([pq.read_schema(f) for f in files])
+        dataset = ds.dataset([str(f) for f in files], format="parquet", schema=schema)
+        wanted = None if columns is None else [c for c in columns if c in schema.names]
+        return dataset.to_table(columns=wanted).to_pandas()
     except (OSError, pa.ArrowException) as err:
         raise QdError(f"{dirs[0]}: corrupt Parquet log ({_first_line(err)})") from None
 

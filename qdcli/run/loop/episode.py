@@ -7,7 +7,6 @@ episode with frozen weights (evaluation), optionally recording a demo and a step
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,54 +17,63 @@ from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.config import MapConfig
 from qdcli.run.loop.compiled_steps import CompiledSteps, engine_step
 from qdcli.run.loop.trace import TraceRow, default_trace_path, write_trace
+from qdcli.step_events import EVENT_NAMES, ITEM_EVENTS
 from qdcli.world.session import GameSession, resolve_wad
 
 TICRATE = 35  # engine tics per second
 
 
-@dataclass
 class EpisodeTally:
-    """What an episode has added up so far: the inputs of every map's score rule."""
+    """What an episode has added up so far: the inputs of every map's score rule.
 
-    health: int = 0  # pickups by kind
-    armor: int = 0
-    ammo: int = 0
-    kills: int = 0
-    shots: int = 0
-    exploration: float = 0.0  # the exploration reward without the living penalty
+    counts: every step event's total (step_events.EVENTS); exploration: the exploration
+    reward without the living penalty."""
+
+    def __init__(self, counts: dict[str, float] | None = None, exploration: float = 0.0):
+        self.counts = dict.fromkeys(EVENT_NAMES, 0) if counts is None else counts
+        self.exploration = exploration
 
     @classmethod
     def of(cls, totals: dict[str, float]) -> EpisodeTally:
-        """From CompiledSteps.tally(): the counts as ints, as `add` keeps them."""
-        counts = {k: int(v) for k, v in totals.items() if k != "exploration"}
-        return cls(**counts, exploration=totals["exploration"])
+        """From CompiledSteps.tally(): whole counts as ints, as `add` keeps them."""
+        counts = {e: _number(totals[e]) for e in EVENT_NAMES}
+        return cls(counts, totals["exploration"])
 
     def add(self, ev: StepEvents, explorer: Module | None) -> None:
-        self.health += ev.pickups_health
-        self.armor += ev.pickups_armor
-        self.ammo += ev.pickups_ammo
-        self.kills += ev.kills
-        self.shots += ev.shots
+        for e in EVENT_NAMES:
+            self.counts[e] += getattr(ev, e)
         if explorer is not None:
             self.exploration += explorer.exploration_progress
+
+    @property
+    def kills(self) -> int:
+        return self.counts["kills"]
+
+    def log_columns(self) -> dict[str, float]:
+        """The episode log's event columns (one per step event)."""
+        return dict(self.counts)
 
     def score(self, map_cfg: MapConfig, tics: int) -> float:
         """The map's score rule applied to the tally, `tics` engine tics into the episode."""
         rule = map_cfg.score
+        c = self.counts
         return (
-            rule.items * (self.health + self.armor + self.ammo)
-            + rule.kills * self.kills
-            + rule.shots * self.shots
+            rule.items * sum(c[e] for e in ITEM_EVENTS)
+            + rule.kills * c["kills"]
+            + rule.shots * c["shots"]
             + rule.exploration * self.exploration
             + rule.survival * (tics / TICRATE)  # 0 unless asked: adds exactly 0.0
         )
+
+
+def _number(v: float) -> float:
+    return int(v) if float(v).is_integer() else v
 
 
 def play_episode(
     session: GameSession,
     modules: list[Module],
     agent: QDecompositionAgent,
-    attack: int,
     *,
     seed: int,
     epsilon: float,
@@ -91,7 +99,7 @@ def play_episode(
         n, tally, end_reason = _play_compiled(session, agent, steps, obs, epsilon, rng)
     else:  # a traced episode steps in Python: it needs no compiled steps
         encoder = steps.encoder if steps is not None else FeatureEncoder(modules)
-        n, tally, end_reason = _play_traced(session, modules, agent, encoder, obs, attack, seed,
+        n, tally, end_reason = _play_traced(session, modules, agent, encoder, obs, seed,
                                             epsilon, rng, record)  # fmt: skip
     return {
         "map": session.map.name,
@@ -127,7 +135,7 @@ def _play_compiled(session, agent, compiled, obs, epsilon, rng):
     return steps, EpisodeTally.of(compiled.tally()), end_reason
 
 
-def _play_traced(session, modules, agent, encoder, obs, attack, seed, epsilon, rng, record):
+def _play_traced(session, modules, agent, encoder, obs, seed, epsilon, rng, record):
     """`_play_compiled` in Python steps, writing a step trace beside the demo."""
     tally = EpisodeTally()
     explorer = explorer_module(modules)
@@ -137,7 +145,7 @@ def _play_traced(session, modules, agent, encoder, obs, attack, seed, epsilon, r
     while not obs.done:
         a = agent.act_packed(encoder.encode(obs), epsilon, rng=rng)
         obs2 = session.step(a)
-        ev = step_events(obs, obs2, a, attack)
+        ev = step_events(obs, obs2)
         for m in modules:
             m.reward(obs, obs2, ev)  # keeps module state (the exploration circle) current
         tally.add(ev, explorer)

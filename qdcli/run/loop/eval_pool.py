@@ -56,7 +56,6 @@ def evaluate_point(
         lambda: session_for(phase.eval_map),
         modules,
         agent,
-        task.config.game.actions.index("ATTACK"),
         EvalPoint(task.run, task.method, task.seed, phase.name, eval_index, train_step),
         episodes=task.eval_episodes,
         epsilon=task.eval_epsilon,

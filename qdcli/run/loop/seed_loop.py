@@ -31,7 +31,6 @@ from qdcli.agent.weights import (
     transfer_weights,
 )
 from qdcli.agent.weights import save_weights as write_weights_file
-from qdcli.config import MODULE_NAMES
 from qdcli.errors import EngineCrash, QdError
 from qdcli.run.folder.checkpoint import (
     Checkpoint,
@@ -94,7 +93,6 @@ class _Seed:
         self.dir = seed_dir(task.run_dir, task.seed)
         self.ckpt_path = checkpoint_path(self.dir)
         self.sessions: dict[str, GameSession] = {}
-        self.attack = self.cfg.game.actions.index("ATTACK")
         self.total = total_steps(task)
         self.restarts = 0
         # Spare workers: evaluations run there while training goes on (eval_pool.py).
@@ -137,7 +135,12 @@ class _Seed:
 
     def save_state(self, st: _SeedState, agent: QDecompositionAgent | None) -> None:
         self._collect_evals(st, wait=True)  # a checkpoint never names a running evaluation
-        write_log(log_path(self.task.run_dir, self.task.seed, EPISODES), st.episode_rows, EPISODES)
+        write_log(
+            log_path(self.task.run_dir, self.task.seed, EPISODES),
+            st.episode_rows,
+            EPISODES,
+            self.cfg.module_names,
+        )
         write_log(log_path(self.task.run_dir, self.task.seed, EVALS), st.eval_rows, EVALS)
         ckpt = Checkpoint(
             **{name: getattr(st, name) for name in _IN_CHECKPOINT if name != "agent"},
@@ -318,11 +321,7 @@ class _Seed:
             "steps": st.phase_step - step_start,
             "score": tally.score(map_cfg, (st.phase_step - step_start) * session.frameskip),
             "reward": float(np.sum(returns)),
-            "kills": tally.kills,
-            "shots": tally.shots,
-            "pickups_health": tally.health,
-            "pickups_armor": tally.armor,
-            "pickups_ammo": tally.ammo,
+            **tally.log_columns(),
             "epsilon": eps0,
             "alpha": alpha0,
             "end_reason": end_reason,
@@ -375,7 +374,7 @@ class _Seed:
         if not phase.frozen:
             return build_modules(self.cfg.modules, phase.modules, fov, phase.bias), agent
         assert phase.init_weights is not None
-        names = tuple(m for m in MODULE_NAMES if m in phase.modules or m in phase.frozen)
+        names = tuple(m for m in self.cfg.module_names if m in phase.modules or m in phase.frozen)
         bias = phase.bias if phase.eval_bias is None else phase.eval_bias
         modules = build_modules(self.cfg.modules, names, fov, bias)
         frozen = [m for m in modules if m.name in phase.frozen]
@@ -400,7 +399,7 @@ class _Seed:
         exactly as their init file holds them (so the file is the evaluated agent)."""
         actions = self.cfg.game.actions
         entries = []
-        for name in MODULE_NAMES:
+        for name in self.cfg.module_names:
             if name in st.finished:
                 phase = next(p for p in self.task.phases if name in p.modules)
                 entries.append(

@@ -16,8 +16,9 @@ import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+from qdcli.agent import arbitrators
 from qdcli.agent.weights import check_compatible, load_weights
-from qdcli.config import MODULE_NAMES, Config, MapConfig, ScoreRule
+from qdcli.config import Config, MapConfig, ScoreRule
 from qdcli.errors import QdError
 from qdcli.run.folder.logs import seed_dir
 from qdcli.run.folder.run_toml import read_run_toml
@@ -127,11 +128,13 @@ def default_run_name(method: str, suffix: str = "") -> str:
 def method_phases(
     cfg: Config,
     method: str,
-    modules: tuple[str, ...] = MODULE_NAMES,
+    modules: tuple[str, ...] | None = None,
     init_weights: Path | None = None,
 ) -> tuple[Phase, ...]:
-    """The phases of a method (docs/runs.md)."""
+    """The phases of a method (docs/runs.md). modules: those pretrained, or finetuned
+    alone (finetune_modules); default every module of the config."""
     m = cfg.methods[method]
+    modules = cfg.module_names if modules is None else modules
     if method == "pretrain":
         # Each module alone on its own map; evaluated there too, since a single-module
         # agent's validation score says little. The combined pretrained agent is what
@@ -152,7 +155,7 @@ def method_phases(
         )
     joint = Phase(
         name=method,
-        modules=MODULE_NAMES,
+        modules=cfg.module_names,
         maps=m.maps,
         episodes_per_map=m.episodes_per_map,
         steps=m.steps,
@@ -166,8 +169,8 @@ def method_phases(
         # Some modules alone on the method's map, from pretrained weights; evaluated as
         # the combined agent, the other modules frozen at their pretrained weights and
         # every module laid out as finetune's combined agent is (thesis 8.2, Figure 17).
-        trained = tuple(x for x in MODULE_NAMES if x in modules)
-        frozen = tuple(x for x in MODULE_NAMES if x not in trained)
+        trained = tuple(x for x in cfg.module_names if x in modules)
+        frozen = tuple(x for x in cfg.module_names if x not in trained)
         return (
             replace(joint, modules=trained, frozen=frozen, eval_bias=cfg.methods["finetune"].bias),
         )
@@ -180,11 +183,16 @@ def plan_training(
     run_dir: Path,
     seeds: tuple[int, ...],
     *,
-    modules: tuple[str, ...] = MODULE_NAMES,
+    modules: tuple[str, ...] | None = None,
     from_run: Path | None = None,
 ) -> RunPlan:
     if method not in cfg.methods:
         raise QdError(f"unknown method {method!r} (known: {', '.join(cfg.methods)})")
+    modules = cfg.module_names if modules is None else modules
+    unknown = [m for m in modules if m not in cfg.modules]
+    if unknown:
+        known = ", ".join(cfg.module_names)
+        raise QdError(f"unknown module {unknown[0]!r} (configured: {known})")
     tasks = []
     for seed in seeds:
         init = None
@@ -258,8 +266,9 @@ def plan_evaluation(
 def check_plan(plan: RunPlan) -> None:
     """Refuse, before anything is written, what would stop a seed at its start: a map
     whose WAD is missing, or starting weights without a module the run trains (or
-    trained with another feature grid)."""
+    trained with another feature grid), or an arbitrator the registry lacks."""
     cfg = plan.config
+    arbitrators.rules(cfg.agent.arbitrator)
     maps: dict[str, MapConfig] = {}
     for task in plan.tasks:
         if isinstance(task, EvalTask):
