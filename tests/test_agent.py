@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from qdcli.agent.qdecomposition import QDecompositionAgent
+from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.weights import transfer_weights
 from qdcli.config import AgentConfig
 from qdcli.errors import QdError
@@ -21,7 +21,7 @@ EMPTY = idx()
 
 def two_module_agent(gamma=0.9, seed=0, bias_index=None):
     """Module A: 3 features, module B: 2 features, 3 actions."""
-    return QDecompositionAgent(
+    return ModularAgent(
         ["a", "b"],
         [3, 2],
         3,
@@ -32,7 +32,7 @@ def two_module_agent(gamma=0.9, seed=0, bias_index=None):
 
 
 def test_initial_weights_and_shapes():
-    agent = QDecompositionAgent(
+    agent = ModularAgent(
         ["x", "y"], [4, 2], 6, gamma=0.9, init_weight=1.0, rng=np.random.default_rng(0)
     )
     w = agent.weights
@@ -71,7 +71,7 @@ def test_one_td_update_and_terminal_by_hand():
 def test_gamma_scales_the_bootstrap():
     # One module, one always-on feature, 2 actions; w = [[1], [0]] -> always action 0.
     for gamma, expected in [(0.0, 1.0 + 0.5 * (0.0 - 1.0)), (0.5, 1.0 + 0.5 * (0.5 - 1.0))]:
-        agent = QDecompositionAgent(["m"], [1], 2, gamma=gamma, rng=np.random.default_rng(0))
+        agent = ModularAgent(["m"], [1], 2, gamma=gamma, rng=np.random.default_rng(0))
         agent.set_weights("m", np.array([[1.0], [0.0]]))
         agent.begin_episode([idx(0)], 0.0)
         agent.step(np.array([0.0]), [idx(0)], alpha=0.5, epsilon=0.0)
@@ -81,7 +81,7 @@ def test_gamma_scales_the_bootstrap():
 def test_next_action_is_chosen_before_the_update():
     # w = [[1.0], [0.9]]: a = 0. A big penalty would flip the greedy action to 1 if a'
     # were chosen after the update; Sarsa chooses a' first -> 0, and bootstraps on it.
-    agent = QDecompositionAgent(["m"], [1], 2, gamma=0.9, rng=np.random.default_rng(0))
+    agent = ModularAgent(["m"], [1], 2, gamma=0.9, rng=np.random.default_rng(0))
     agent.set_weights("m", np.array([[1.0], [0.9]]))
     assert agent.begin_episode([idx(0)], 0.0) == 0
     assert agent.step(np.array([-10.0]), [idx(0)], alpha=0.5, epsilon=0.0) == 0
@@ -171,7 +171,7 @@ def test_act_does_not_touch_episode_state():
 
 
 def test_caller_may_reuse_feature_buffers():
-    agent = QDecompositionAgent(["m"], [3], 2, gamma=0.0, rng=np.random.default_rng(0))
+    agent = ModularAgent(["m"], [3], 2, gamma=0.0, rng=np.random.default_rng(0))
     agent.set_weights("m", np.array([[1.0, 1.0, 1.0], [0.0, 0.0, 0.0]]))
     buf = idx(0)
     agent.begin_episode([buf], 0.0)  # a = 0 at s = {0}
@@ -216,7 +216,7 @@ def test_state_dict_round_trip_continues_identically():
 
 def test_load_state_dict_rejects_other_layouts():
     state = two_module_agent().state_dict()
-    other = QDecompositionAgent(["a", "b"], [3, 4], 3, gamma=0.9, rng=np.random.default_rng(0))
+    other = ModularAgent(["a", "b"], [3, 4], 3, gamma=0.9, rng=np.random.default_rng(0))
     with pytest.raises(QdError, match="checkpoint has modules"):
         other.load_state_dict(state)
     with pytest.raises(QdError, match="incomplete or corrupt"):
@@ -258,7 +258,7 @@ def test_obey_counts_exploratory_choices():
 
 
 def test_single_module_agent_is_the_same_code():
-    agent = QDecompositionAgent.from_config(
+    agent = ModularAgent.from_config(
         AgentConfig(gamma=0.5, init_weight=1.0), ["health"], [2], 2, rng=np.random.default_rng(0)
     )
     agent.set_weights("health", np.array([[2.0, 0.0], [1.0, 1.0]]))
@@ -276,7 +276,7 @@ def test_learns_a_chain_world():
     ends the episode. Module 'goal' (one-hot state) gets +1 at the goal; module 'time'
     (a bias feature only) pays 0.01 per step. The greedy policy must go right."""
     n_states, goal = 5, 4
-    agent = QDecompositionAgent(
+    agent = ModularAgent(
         ["goal", "time"],
         [n_states, 1],
         2,
@@ -315,11 +315,11 @@ def test_set_weights_checks_shape_and_name():
 
 def test_constructor_and_features_errors():
     with pytest.raises(QdError, match="2 module names but 1 feature counts"):
-        QDecompositionAgent(["a", "b"], [3], 2, gamma=0.9, rng=np.random.default_rng(0))
+        ModularAgent(["a", "b"], [3], 2, gamma=0.9, rng=np.random.default_rng(0))
     with pytest.raises(QdError, match="gamma"):
-        QDecompositionAgent(["a"], [3], 2, gamma=1.5, rng=np.random.default_rng(0))
+        ModularAgent(["a"], [3], 2, gamma=1.5, rng=np.random.default_rng(0))
     with pytest.raises(QdError, match="bias index 3"):
-        QDecompositionAgent(["a"], [3], 2, gamma=0.9, bias_index=[3], rng=np.random.default_rng(0))
+        ModularAgent(["a"], [3], 2, gamma=0.9, bias_index=[3], rng=np.random.default_rng(0))
     agent = two_module_agent()
     with pytest.raises(QdError, match="out of 0..2"):
         agent.begin_episode([idx(3), EMPTY], 0.0)
@@ -335,9 +335,7 @@ def test_constructor_and_features_errors():
 
 
 def test_negative_bias_index_means_from_the_end():
-    agent = QDecompositionAgent(
-        ["a"], [3], 2, gamma=0.9, bias_index=[-1], rng=np.random.default_rng(0)
-    )
+    agent = ModularAgent(["a"], [3], 2, gamma=0.9, bias_index=[-1], rng=np.random.default_rng(0))
     assert agent.bias_index == (2,)
 
 
@@ -376,9 +374,7 @@ def test_transfer_rejects_mismatched_grids():
 
 
 def test_transfer_then_set_weights_into_a_combined_agent():
-    agent = QDecompositionAgent(
-        ["ammo", "health"], [3, 2], 2, gamma=0.9, rng=np.random.default_rng(0)
-    )
+    agent = ModularAgent(["ammo", "health"], [3, 2], 2, gamma=0.9, rng=np.random.default_rng(0))
     agent.set_weights("ammo", transfer_weights(SRC, 3, 3, None))
     np.testing.assert_array_equal(agent.weights["ammo"], [[1, 2, 3], [4, 5, 6]])
     np.testing.assert_array_equal(agent.weights["health"], np.ones((2, 2)))
@@ -431,7 +427,7 @@ class _PlainAlgorithm3:
 def test_agent_matches_a_plain_algorithm_3_exactly(normalize, bias):
     sizes, n_actions = [12, 7, 20, 40], 6
     rng = np.random.default_rng(11)
-    agent = QDecompositionAgent(
+    agent = ModularAgent(
         [f"m{j}" for j in range(4)],
         sizes,
         n_actions,
@@ -496,7 +492,7 @@ def test_agent_matches_a_plain_algorithm_3_exactly(normalize, bias):
 
 
 def test_episode_returns_sum_every_step_and_the_ending_in_step_order():
-    agent = QDecompositionAgent(["a", "b"], [3, 2], 2, gamma=0.9, rng=np.random.default_rng(0))
+    agent = ModularAgent(["a", "b"], [3, 2], 2, gamma=0.9, rng=np.random.default_rng(0))
     x = [np.array([0, 2]), np.array([1])]
     agent.begin_episode(x, 0.5)
     steps = [[0.1, -0.001], [0.2, 1e-17], [1e17, 3.0]]

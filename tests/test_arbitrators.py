@@ -17,8 +17,8 @@ from typer.testing import CliRunner
 
 from qdcli.agent import arbitrators
 from qdcli.agent.arbitrators import ARBITRATORS as REGISTRY
+from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.modules import build_modules
-from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.agent.weights import (
     ModuleWeights,
     load_init_weights,
@@ -43,7 +43,7 @@ EMPTY = idx()
 
 def agent(arbitrator, w_a, w_b, *, normalize=False, seed=0):
     """Module a: 3 features, module b: 2 features, 3 actions, gamma 0.9, given weights."""
-    ag = QDecompositionAgent(
+    ag = ModularAgent(
         ["a", "b"],
         [3, 2],
         3,
@@ -276,7 +276,7 @@ class _Plain:
 def test_each_arbitrator_matches_its_plain_version_exactly(arbitrator, normalize):
     sizes, n_actions = [12, 7, 20, 40], 6
     rng = np.random.default_rng(5)
-    ag = QDecompositionAgent(
+    ag = ModularAgent(
         [f"m{j}" for j in range(4)],
         sizes,
         n_actions,
@@ -330,7 +330,7 @@ def test_with_one_module_top_q_and_monolithic_are_q_decomposition(arbitrator):
     """Pretraining (one module per agent) is the same for every arbitrator but modular_q."""
     rng = np.random.default_rng(2)
     agents = [
-        QDecompositionAgent(
+        ModularAgent(
             ["m"],
             [9],
             4,

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from qdcli.agent.qdecomposition import QDecompositionAgent
+from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.weights import save_weights
 from qdcli.cli.app import app
 from qdcli.errors import QdError
@@ -33,8 +33,8 @@ def qd(*args) -> tuple[int, str]:
     return result.exit_code, result.output
 
 
-def _agent(seed: int) -> QDecompositionAgent:
-    return QDecompositionAgent(
+def _agent(seed: int) -> ModularAgent:
+    return ModularAgent(
         ["ammo", "shooting"], [7, 12], 4, gamma=0.9, bias_index=[6, None],
         rng=np.random.default_rng(seed),
     )  # fmt: skip
@@ -44,7 +44,7 @@ def _features(rng: np.random.Generator) -> list[np.ndarray]:
     return [rng.choice(7, 2, replace=False), rng.choice(12, 3, replace=False)]
 
 
-def _play(agent: QDecompositionAgent, rng: np.random.Generator, steps: int) -> list[int]:
+def _play(agent: ModularAgent, rng: np.random.Generator, steps: int) -> list[int]:
     actions = []
     for _ in range(steps):
         actions.append(agent.step(rng.random(2), _features(rng), alpha=0.1, epsilon=0.3))

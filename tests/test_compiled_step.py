@@ -10,8 +10,8 @@ from thesis_names import MODULE_NAMES
 
 from qdcli.agent.compiled_step import END, TALLY, learn_step, start_episode, step_fields
 from qdcli.agent.encoder import FeatureEncoder
+from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.modules import build_modules, explorer_module, features_of, step_events
-from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.config import load_config
 from qdcli.observation import Kind, Observation, VisibleObjects, variables_of
 from qdcli.run.loop.compiled_steps import new_episode_arrays
@@ -61,7 +61,7 @@ def test_compiled_step_is_the_python_step(arbitrator):
     sides = []
     for _ in range(2):
         modules = build_modules(THESIS.modules, MODULE_NAMES, THESIS.game.fov, True)
-        agent = QDecompositionAgent(
+        agent = ModularAgent(
             MODULE_NAMES, [m.n_features for m in modules], 6, gamma=0.9,
             bias_index=[m.layout.bias_index for m in modules], rng=np.random.default_rng(7),
             arbitrator=arbitrator,

@@ -2,7 +2,7 @@
 
 The config's `agent.arbitrator` picks one (thesis 3.3-3.4; `experiments/arbitrators.toml`
 compares them). Modules j have linear Q_j(s, a) = w_j[a] · x_j(s) over their own binary
-features, as in qdcli.agent.qdecomposition; every arbitrator is ε-greedy on the same ε.
+features, as in qdcli.agent.modular_agent; every arbitrator is ε-greedy on the same ε.
 
     arbitrator        acts by (greedy part)              module j's TD target
     q_decomposition   argmax_a Σ_j Q_j(s, a)             r_j + γ Q_j(s', a')            (Sarsa)

@@ -1,4 +1,4 @@
-"""Building agents: the one place a config and modules become a QDecompositionAgent.
+"""Building agents: the one place a config and modules become a ModularAgent.
 
 Training (each phase), evaluation (frozen weights) and `qd bench` all build their agent
 here, so the hyperparameters an agent is made with cannot drift between them.
@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.modules import Module, build_modules
-from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.agent.weights import load_init_weights, load_weights
 from qdcli.config import Config
 from qdcli.errors import QdError
@@ -22,14 +22,14 @@ def build_agent(
     modules: list[Module],
     rng: np.random.Generator,
     init_weights: Path | list[np.ndarray] | None = None,
-) -> QDecompositionAgent:
+) -> ModularAgent:
     """The agent over `modules` (in that order), with the config's agent settings.
 
     init_weights: a weights file to start from (finetune, evaluation), converted to the
     modules' layouts, or one matrix per module already in their layouts; None: every
     weight is `agent.init_weight`.
     """
-    agent = QDecompositionAgent.from_config(
+    agent = ModularAgent.from_config(
         cfg.agent,
         [m.name for m in modules],
         [m.n_features for m in modules],

@@ -17,8 +17,8 @@ import numpy as np
 
 from qdcli.agent.encoder import RAY_MISMATCH, FeatureEncoder, _encode
 from qdcli.agent.kernels import BAD_INDEX, choose_and_learn, record_and_learn
+from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.modules import Module, explorer_module
-from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.agent.step_rules import N_EVENTS, count_events, module_reward
 from qdcli.compiled import jit
 from qdcli.observation import VARIABLES, Observation, variables_of
@@ -38,7 +38,7 @@ STEP_FIELDS = (
     # the modules: reward rows, displacement circles, bump thresholds (float32 rays),
     # and which module's progress is the exploration score (-1: none)
     "reward_rows", "circles", "bump_thresholds", "explorer",
-    # the agent (QDecompositionAgent.kernel_arrays)
+    # the agent (ModularAgent.kernel_arrays)
     "rng", "w", "layout", "q", "ties", "returns", "counters", "lr",
     "step_flags", "end_flags", "choose_flags", "n_actions",
     # the episode: two feature buffers (s and s'), (which holds s, the action in s),
@@ -48,7 +48,7 @@ STEP_FIELDS = (
 
 
 def step_fields(
-    agent: QDecompositionAgent,
+    agent: ModularAgent,
     modules: list[Module],
     encoder: FeatureEncoder,
     *,

@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from qdcli.agent.modular_agent import normalise_bias_index
 from qdcli.agent.modules import Module
-from qdcli.agent.qdecomposition import normalise_bias_index
 from qdcli.atomic import write_bytes
 from qdcli.config import Config, ModuleConfig
 from qdcli.errors import QdError

@@ -13,6 +13,7 @@ from typer.core import TyperGroup
 
 from qdcli import __version__
 from qdcli.cli.baseline import register as register_baseline
+from qdcli.cli.bench import register as register_bench
 from qdcli.cli.config import config_app
 from qdcli.cli.experiment import register as register_experiment
 from qdcli.cli.init import register as register_init
@@ -73,4 +74,5 @@ register_baseline(app)
 register_plot(app)
 register_video(app)
 
-register_experiment(app)  # `experiment` group and `bench`
+register_experiment(app)  # the `experiment` group
+register_bench(app)

@@ -6,7 +6,6 @@ cli/launch.py like a single command's, figures and tables come from qdcli.analys
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -17,7 +16,6 @@ from rich.table import Table
 
 from qdcli.cli.launch import PlanRow, console, print_plan, run_with_display
 from qdcli.cli.options import Options, resume_command, shared_options
-from qdcli.config import DEFAULT_CONFIG
 from qdcli.errors import QdError
 from qdcli.run.bench.speed import training_speed
 from qdcli.run.planning.grid import Grid, Overrides, grid_run_dirs, grid_status, plan_grid, run_grid
@@ -179,77 +177,5 @@ def status(file: FileArg, episodes: GridEpisodesOpt = None, *, opts: Options) ->
     console().print(t)
 
 
-def bench(
-    config: Annotated[
-        str, typer.Option("--config", help="Experiment config: a path or a shipped name.")
-    ] = DEFAULT_CONFIG,
-    map_name: Annotated[str, typer.Option("--map", help="Map to measure on.")] = (
-        "deathmatch_practice"
-    ),
-    steps: Annotated[int, typer.Option("--steps", help="Learning steps per measurement.")] = 3000,
-    workers: Annotated[
-        str | None,
-        typer.Option(
-            "--workers",
-            help="Also measure scaling: aggregate training steps/s of 1,2,... pinned workers.",
-        ),
-    ] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
-) -> None:
-    """Measure engine vs. learning-loop speed, and scaling over pinned workers.
-
-    Steps/s of a bare engine loop, the session with features and rewards, and the
-    training loop on one pinned core; with --workers 1,2,... the training loop's
-    aggregate steps/s and efficiency over that many pinned worker processes.
-    """
-    from qdcli.config import load_config
-    from qdcli.run.bench.bench import measure_eval_offload, parse_workers, run_bench, run_scaling
-
-    cfg = load_config(config)
-    if map_name not in cfg.maps:
-        raise QdError(f"--map: unknown map {map_name!r} (known: {', '.join(cfg.maps)})")
-    if steps < 100:
-        raise QdError(f"--steps: must be >= 100, got {steps}")
-    counts = parse_workers(workers) if workers is not None else None
-    result = run_bench(cfg, map_name, steps)
-    if counts is not None:
-        result["scaling"] = run_scaling(cfg, map_name, steps, counts)
-        if counts[-1] >= 2:  # an eval-heavy seed, evaluations inline vs one spare worker
-            # twice the steps, 10 episodes every half: enough evaluation that a spare
-            # worker has something to take off the critical path, past its start-up
-            result["eval_offload"] = measure_eval_offload(cfg, 2 * steps, steps // 2, 10)
-    if as_json:
-        typer.echo(json.dumps(result))
-        return
-    t = Table(title=f"qd bench on {map_name}, {steps} steps, one pinned core")
-    t.add_column("measurement")
-    t.add_column("value", justify="right")
-    for k, v in result.items():
-        if k not in ("scaling", "eval_offload"):
-            t.add_row(k, str(v))
-    console = Console()
-    console.print(t)
-    if counts is not None:
-        s = Table(title=f"training loop scaling, {steps} steps per worker, one core each")
-        for col in ("workers", "steps/s (all)", "per worker", "efficiency"):
-            s.add_column(col, justify="right")
-        for row in result["scaling"]:
-            s.add_row(
-                str(row["workers"]),
-                f"{row['steps_per_s']:,.0f}",
-                f"{row['steps_per_s'] / row['workers']:,.0f}",
-                f"{row['efficiency']:.3f}",
-            )
-        console.print(s)
-    if "eval_offload" in result:
-        e = result["eval_offload"]
-        console.print(
-            f"eval-heavy seed ({e['steps']} steps, {e['eval_episodes']} evaluation episodes "
-            f"every {e['eval_every']}): inline {e['inline_s']} s, evaluations on a spare "
-            f"worker {e['spare_workers_s']} s (x{e['speedup']})"
-        )
-
-
 def register(app: typer.Typer) -> None:
     app.add_typer(experiment_app, name="experiment")
-    app.command("bench")(bench)

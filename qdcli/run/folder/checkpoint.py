@@ -36,7 +36,7 @@ class Checkpoint:
     total_step: int
     episode: int  # training episodes done, all phases
     eval_index: int  # evaluations done in the current phase
-    agent: dict | None  # QDecompositionAgent.state_dict() of the current phase, if any
+    agent: dict | None  # ModularAgent.state_dict() of the current phase, if any
     finished: dict[str, np.ndarray]  # module -> weights, of the phases finished
     done: bool
     n_episode_rows: int  # rows of episodes.parquet / evals.parquet that belong to it

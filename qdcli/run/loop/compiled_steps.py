@@ -25,8 +25,8 @@ from qdcli.agent.compiled_step import (
     step_fields,
 )
 from qdcli.agent.encoder import FeatureEncoder
+from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.modules import Module, features_of
-from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.compiled import jit
 from qdcli.errors import QdError
 from qdcli.observation import ANGLE, SHELLS, Observation, X, Y, variables_of
@@ -98,7 +98,7 @@ class CompiledSteps:
         self,
         session: GameSession,
         modules: list[Module],
-        agent: QDecompositionAgent,
+        agent: ModularAgent,
         encoder: FeatureEncoder,
         *,
         learn: bool = True,

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from qdcli.agent.encoder import FeatureEncoder
+from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.modules import Module, StepEvents, explorer_module, features_of, step_events
-from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.config import MapConfig
 from qdcli.run.loop.compiled_steps import CompiledSteps, engine_step
 from qdcli.run.loop.trace import TraceRow, default_trace_path, write_trace
@@ -73,7 +73,7 @@ def _number(v: float) -> float:
 def play_episode(
     session: GameSession,
     modules: list[Module],
-    agent: QDecompositionAgent,
+    agent: ModularAgent,
     *,
     seed: int,
     epsilon: float,
@@ -165,7 +165,7 @@ def _play_traced(session, modules, agent, encoder, obs, seed, epsilon, rng, reco
     return steps, tally, obs.end_reason
 
 
-def _top_module(agent: QDecompositionAgent, features, action: int) -> str:
+def _top_module(agent: ModularAgent, features, action: int) -> str:
     """The module that wanted `action` most: the largest advantage Q_j(s,a) - mean_a' Q_j
     among modules that see something (have an active feature)."""
     q = agent.module_q(features)

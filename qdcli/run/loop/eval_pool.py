@@ -27,8 +27,8 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import replace
 
+from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.modules import Module
-from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.errors import EngineCrash
 from qdcli.run.loop.evaluation import EvalPoint, eval_rng, evaluate_agent
 from qdcli.run.loop.tasks import Phase, SeedTask
@@ -46,7 +46,7 @@ def evaluate_point(
     eval_index: int,
     train_step: int,
     modules: list[Module],
-    agent: QDecompositionAgent,
+    agent: ModularAgent,
     session_for: SessionFor,
     on_episode: Callable[[int, dict], None] | None = None,
 ) -> list[dict]:
@@ -126,7 +126,7 @@ class EvalPool:
         eval_index: int,
         train_step: int,
         modules: list[Module],
-        agent: QDecompositionAgent,
+        agent: ModularAgent,
     ) -> None:
         # Copied now: training goes on changing `agent` (the pool sends it later).
         frozen = copy.deepcopy((modules, agent))

@@ -15,8 +15,8 @@ import numpy as np
 
 from qdcli.agent.build import build_agent, weights_file_modules
 from qdcli.agent.encoder import FeatureEncoder
+from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.modules import Module
-from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.config import Config
 from qdcli.run.folder.logs import EVALS, log_path, write_log
 from qdcli.run.loop.compiled_steps import CompiledSteps
@@ -49,7 +49,7 @@ def eval_rng(seed: int, phase_index: int, eval_index: int) -> np.random.Generato
 def evaluate_agent(
     session: Callable[[], GameSession],
     modules: list[Module],
-    agent: QDecompositionAgent,
+    agent: ModularAgent,
     point: EvalPoint,
     *,
     episodes: int,
@@ -105,15 +105,13 @@ def evaluate_agent(
 
 def frozen_agent(
     cfg: Config, modules: list[Module], weights: Path | list[np.ndarray], seed: int
-) -> QDecompositionAgent:
+) -> ModularAgent:
     """An agent of `modules` holding `weights` (a weights file, or one matrix per module
     in the modules' layouts), for frozen play."""
     return build_agent(cfg, modules, np.random.default_rng([seed, 0xE7A1]), weights)
 
 
-def weights_file_agent(
-    cfg: Config, weights: Path, seed: int
-) -> tuple[list[Module], QDecompositionAgent]:
+def weights_file_agent(cfg: Config, weights: Path, seed: int) -> tuple[list[Module], ModularAgent]:
     """The combined agent of a weights file, converted exactly as `finetune` converts it
     (each module's bias column dropped when the finetune method has no bias), so the
     "pretrained only" line is the finetune runs' starting point. Refuses a missing,

@@ -21,8 +21,8 @@ from qdcli.agent import schedules
 from qdcli.agent.build import build_agent
 from qdcli.agent.compiled_step import END
 from qdcli.agent.encoder import FeatureEncoder
+from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.modules import Module, build_modules, features_of
-from qdcli.agent.qdecomposition import QDecompositionAgent
 from qdcli.agent.weights import (
     ModuleWeights,
     load_init_weights,
@@ -67,7 +67,7 @@ class _SeedState:
     total_step: int = 0
     episode: int = 0  # training episodes done, all phases
     eval_index: int = 0  # evaluations done in the current phase
-    agent: dict | None = None  # QDecompositionAgent.state_dict() of the current phase
+    agent: dict | None = None  # ModularAgent.state_dict() of the current phase
     finished: dict[str, np.ndarray] = field(default_factory=dict)  # module -> weights
     episode_rows: list[dict] = field(default_factory=list)
     eval_rows: list[dict] = field(default_factory=list)
@@ -133,7 +133,7 @@ class _Seed:
             )
         return st
 
-    def save_state(self, st: _SeedState, agent: QDecompositionAgent | None) -> None:
+    def save_state(self, st: _SeedState, agent: ModularAgent | None) -> None:
         self._collect_evals(st, wait=True)  # a checkpoint never names a running evaluation
         write_log(
             log_path(self.task.run_dir, self.task.seed, EPISODES),
@@ -206,7 +206,7 @@ class _Seed:
         self.save_state(st, None)
         self._report(st, done=True)
 
-    def _agent(self, phase: Phase, modules: list[Module], st: _SeedState) -> QDecompositionAgent:
+    def _agent(self, phase: Phase, modules: list[Module], st: _SeedState) -> ModularAgent:
         """The phase's agent: from the checkpoint when resuming mid-phase, else fresh
         (from the phase's initial weights, if any)."""
         rng = np.random.default_rng([self.task.seed, st.phase_index, 0xA6E])
@@ -217,7 +217,7 @@ class _Seed:
         return build_agent(self.cfg, modules, rng, init_weights=phase.init_weights)
 
     def _train_phase(
-        self, phase: Phase, modules: list[Module], agent: QDecompositionAgent, st: _SeedState
+        self, phase: Phase, modules: list[Module], agent: ModularAgent, st: _SeedState
     ) -> None:
         every = self.task.eval_every
         ckpt_every = max(1, self.cfg.checkpoint_every)
@@ -253,7 +253,7 @@ class _Seed:
         phase: Phase,
         modules: list[Module],
         steps: CompiledSteps,
-        agent: QDecompositionAgent,
+        agent: ModularAgent,
         st: _SeedState,
         every: int,
     ) -> bool:
@@ -336,7 +336,7 @@ class _Seed:
         self._report(st, phase=phase, last_score=row["score"])
         return evaluated
 
-    def _evaluate(self, phase: Phase, agent: QDecompositionAgent, st: _SeedState) -> None:
+    def _evaluate(self, phase: Phase, agent: ModularAgent, st: _SeedState) -> None:
         """Frozen weights, `eval_episodes` episodes on the phase's evaluation map
         (`evaluate_point`): here, or on a spare worker while training goes on."""
         modules, player = self._evaluated_agent(phase, agent)
@@ -365,8 +365,8 @@ class _Seed:
             self._report(st, phase=self.phase, last_eval=_mean_score(rows))
 
     def _evaluated_agent(
-        self, phase: Phase, agent: QDecompositionAgent
-    ) -> tuple[list[Module], QDecompositionAgent]:
+        self, phase: Phase, agent: ModularAgent
+    ) -> tuple[list[Module], ModularAgent]:
         """The agent an evaluation plays: the training agent itself, or for a phase with
         frozen modules the combined agent of the trained modules' current weights and
         the frozen modules' init weights, all laid out with the phase's eval_bias."""

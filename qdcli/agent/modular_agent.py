@@ -1,4 +1,5 @@
-"""The Q-decomposition agent (modular Sarsa(0)), thesis 3.4 Algorithm 3.
+"""The modular agent: Q-decomposition (modular Sarsa(0)), thesis 3.4 Algorithm 3, and the
+other arbitrators of the registry (qdcli.agent.arbitrators).
 
 Each module j is a linear action-value function over its own binary sparse features:
 Q_j(s, a) = w_j[a] · x_j(s), with w_j of shape (n_actions, n_features_j). A state's
@@ -46,7 +47,7 @@ Features = Sequence[np.ndarray]  # one int array of active indices per module
 
 
 class KernelArrays(NamedTuple):
-    """An agent as compiled code sees it (QDecompositionAgent.kernel_arrays)."""
+    """An agent as compiled code sees it (ModularAgent.kernel_arrays)."""
 
     rng: np.random.Generator
     w: np.ndarray  # every module's weights, flat (kernels.py's layout)
@@ -74,7 +75,7 @@ def normalise_bias_index(index: int | None, n_features: int, where: str) -> int 
     return i
 
 
-class QDecompositionAgent:
+class ModularAgent:
     """Modular Sarsa(0) over binary sparse features; see the module docstring.
 
     module_names: one name per module, e.g. config.MODULE_NAMES, or one for pretraining.
@@ -178,7 +179,7 @@ class QDecompositionAgent:
         *,
         bias_index: Sequence[int | None] | None = None,
         rng: np.random.Generator,
-    ) -> QDecompositionAgent:
+    ) -> ModularAgent:
         """The agent with gamma and init_weight from the experiment's [agent] table."""
         return cls(
             module_names,
