@@ -1,6 +1,6 @@
 """What the game session hands to everything downstream: plain numpy data, no engine.
 
-Only `game.py` imports vizdoom; features, modules, agent and runner see these types,
+Only `world/` imports vizdoom; features, modules, agent and the seed loop see these types,
 so they can be tested on hand-made observations.
 """
 

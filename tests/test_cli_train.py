@@ -21,7 +21,8 @@ from qdcli.errors import QdError
 from qdcli.run.bench import speed
 from qdcli.run.folder.run_toml import RunToml, stored_form
 from qdcli.run.loop.progress import Progress
-from qdcli.run.planning.plan import newest_pretrain_run, plan_training
+from qdcli.run.planning.evaluate_plan import pretrained_only_weights
+from qdcli.run.planning.plan import plan_training
 from qdcli.run.planning.run_dir import run_difference
 
 runner = CliRunner()
@@ -150,25 +151,40 @@ def test_evaluate_without_weights_and_without_a_pretrain_run_is_one_line(tmp_pat
     assert list(tmp_path.iterdir()) == []  # nothing measured, nothing written
 
 
-def _fake_run(folder: Path, method: str, seeds: list[int], finished: list[int], started: str):
+FIVE = ["ammo", "health", "armor", "shooting", "exploration"]
+
+
+def _fake_run(folder, method, seeds, finished, started, modules=FIVE):
     folder.mkdir(parents=True)
-    run = {"method": method, "seeds": seeds, "started": started}
+    run = {"method": method, "seeds": seeds, "started": started, "modules": modules}
     (folder / "run.toml").write_text(tomli_w.dumps({"run": run}))
     for s in finished:
         (folder / f"seed={s}").mkdir()
         (folder / f"seed={s}" / "weights.npz").write_bytes(b"")
 
 
-def test_the_newest_complete_pretrain_run_is_found(tmp_path):
-    assert newest_pretrain_run(tmp_path) is None
+def test_the_newest_complete_pretrain_run_of_every_module_is_found(tmp_path):
+    cfg = load_config("quick")
+    with pytest.raises(QdError, match="holds no complete pretrain run"):
+        pretrained_only_weights(cfg, tmp_path)
     _fake_run(tmp_path / "old", "pretrain", [0, 1], [0, 1], "2026-01-01T10:00:00+0000")
     _fake_run(tmp_path / "partial", "pretrain", [0, 1], [0], "2026-01-03T10:00:00+0000")
     _fake_run(tmp_path / "train", "train", [0], [0], "2026-01-04T10:00:00+0000")
+    _fake_run(tmp_path / "one", "pretrain", [0], [0], "2026-01-05T10:00:00+0000", ["shooting"])
     (tmp_path / "broken").mkdir()
     (tmp_path / "broken" / "run.toml").write_text("not [toml")
-    assert newest_pretrain_run(tmp_path) == tmp_path / "old"
+    assert pretrained_only_weights(cfg, tmp_path)[0] == tmp_path / "old"
     _fake_run(tmp_path / "grid" / "pretrain", "pretrain", [0], [0], "2026-01-02T10:00:00+0000")
-    assert newest_pretrain_run(tmp_path) == tmp_path / "grid" / "pretrain"
+    run, line = pretrained_only_weights(cfg, tmp_path)
+    assert run == tmp_path / "grid" / "pretrain" and "newest complete pretrain run" in line
+
+
+def test_a_pretrain_run_of_one_module_is_not_the_pretrained_only_agent(tmp_path):
+    cfg = load_config("quick")
+    _fake_run(tmp_path / "one", "pretrain", [0], [0], "2026-01-05T10:00:00+0000", ["shooting"])
+    lacks = r"lacks modules \['ammo', 'health', 'armor', 'exploration'\]"
+    with pytest.raises(QdError, match=lacks):
+        pretrained_only_weights(cfg, tmp_path)
 
 
 def test_resume_command_replaces_resume_name_and_results():

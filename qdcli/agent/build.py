@@ -12,7 +12,14 @@ import numpy as np
 
 from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.modules import Module, build_modules
-from qdcli.agent.weights import load_init_weights, load_weights
+from qdcli.agent.weights import (
+    ModuleWeights,
+    load_init_weights,
+    load_weights,
+    module_fingerprint,
+    save_weights,
+    transfer_weights,
+)
 from qdcli.config import Config
 from qdcli.errors import QdError
 
@@ -58,3 +65,71 @@ def weights_file_modules(cfg: Config, path: Path, bias: bool) -> list[Module]:
         raise QdError(f"{path}: holds module {unknown[0]!r}, which the config lacks ({known})")
     names = tuple(m for m in cfg.module_names if m in stored)
     return build_modules(cfg.modules, names, cfg.game.fov, bias)
+
+
+def frozen_agent(
+    cfg: Config, modules: list[Module], weights: Path | list[np.ndarray], seed: int
+) -> ModularAgent:
+    """An agent of `modules` holding `weights` (a weights file, or one matrix per module
+    in the modules' layouts), for frozen play."""
+    return build_agent(cfg, modules, np.random.default_rng([seed, 0xE7A1]), weights)
+
+
+def weights_file_agent(cfg: Config, weights: Path, seed: int) -> tuple[list[Module], ModularAgent]:
+    """The combined agent of a weights file, converted exactly as `finetune` converts it
+    (each module's bias column dropped when the finetune method has no bias), so the
+    "pretrained only" line is the finetune runs' starting point. Refuses a missing,
+    corrupt or incompatible file with one line."""
+    modules = weights_file_modules(cfg, weights, cfg.methods["finetune"].bias)
+    return modules, frozen_agent(cfg, modules, weights, seed)
+
+
+def combined_agent(
+    cfg: Config,
+    trained_agent: ModularAgent,
+    trained: tuple[str, ...],
+    trained_bias: bool,
+    frozen: tuple[str, ...],
+    frozen_weights: Path,
+    bias: bool,
+    seed: int,
+) -> tuple[list[Module], ModularAgent]:
+    """The agent of finetune_modules' evaluation (thesis 8.2, Figure 17): the `trained`
+    modules' current weights (laid out with `trained_bias`) and the `frozen` modules'
+    weights from their file, every module laid out with `bias`, in the config's order."""
+    fov = cfg.game.fov
+    names = tuple(m for m in cfg.module_names if m in trained or m in frozen)
+    modules = build_modules(cfg.modules, names, fov, bias)
+    held = [m for m in modules if m.name in frozen]
+    weights = dict(zip(frozen, load_init_weights(frozen_weights, cfg, held), strict=True))
+    learners = build_modules(cfg.modules, trained, fov, trained_bias)
+    for t, m in zip(learners, [m for m in modules if m.name in trained], strict=True):
+        weights[m.name] = transfer_weights(
+            trained_agent.weights[t.name], t.layout.bias_index, m.n_features, m.layout.bias_index
+        )
+    return modules, frozen_agent(cfg, modules, [weights[m.name] for m in modules], seed)
+
+
+def write_final_weights(
+    path: Path,
+    cfg: Config,
+    finished: dict[str, np.ndarray],
+    bias: dict[str, bool],
+    frozen_from: dict[str, Path | None],
+    *,
+    joint_run: bool,
+) -> None:
+    """A seed's weights.npz: each finished module's weights (with its phase's `bias`),
+    and each frozen module's exactly as its init file holds them, in the config's
+    order. joint_run: a phase trained several modules together, so that a monolithic
+    agent's blocks are one joint Q (weights.py)."""
+    actions = cfg.game.actions
+    entries = []
+    for name in cfg.module_names:
+        if name in finished:
+            fingerprint = module_fingerprint(actions, cfg.modules[name])
+            entries.append(ModuleWeights(name, finished[name], bias[name], fingerprint))
+        elif frozen_from.get(name) is not None:
+            entries.append(load_weights(frozen_from[name]).modules[name])
+    joint = cfg.agent.arbitrator == "monolithic" and joint_run
+    save_weights(path, actions, entries, joint=joint)

@@ -1,8 +1,9 @@
-"""The five modules (thesis 5.2, 5.3, Table 1): what each sees and what rewards it.
+"""Modules (thesis 5.2, 5.3, Table 1; the thesis's five and any a config defines): what
+each sees and what rewards it.
 
 `step_events` turns two consecutive observations into what happened in the step
 (pickups, kills, shots), from game-variable deltas only; its result is shared by every
-module. A `Module` maps an observation to its active feature indices (qdcli.features)
+module. A `Module` maps an observation to its active feature indices (agent/features.py)
 and a step to its reward. Both rules are compiled (step_rules.py), so that the compiled
 training step computes them exactly as these do; everything that depends only on the
 config is precomputed in `Module.__init__`.

@@ -1,7 +1,7 @@
 """Run directories -> the thesis's figures (section 7, Figures 7-16 and 18) and their data.
 
 This is the layer between the logs and the drawing primitives: it reads runs
-(`logs.read_run`, columns pruned), aggregates them with `qdcli.stats` (the seed is the
+(`logs.read_run`, columns pruned), aggregates them with `qdcli.analysis.stats` (the seed is the
 unit of replication: episodes are averaged within a seed and a step bin first) and
 draws with `qdcli.plots`. Every figure is returned as a `Drawn` (stem, Figure, tidy
 DataFrame of exactly the numbers drawn) so tests can check numbers and artists without

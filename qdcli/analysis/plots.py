@@ -5,7 +5,7 @@ figure can hold several methods; grid functions build and return a whole Figure.
 Figures are `matplotlib.figure.Figure` objects made without pyplot: no global state, no
 GUI, safe in worker processes. Nothing here reads files; `save` is the one writer.
 
-Inputs are the (points,) arrays that `qdcli.stats` returns (NaN = no data there).
+Inputs are the (points,) arrays that `qdcli.analysis.stats` returns (NaN = no data there).
 """
 
 from __future__ import annotations

@@ -4,7 +4,6 @@ plan, run (cli/launch.py). The shared options are declared once, in cli/options.
 from __future__ import annotations
 
 import sys
-from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
 
@@ -12,20 +11,16 @@ import typer
 
 from qdcli.cli.launch import PlanRow, check, print_plan, run_with_display
 from qdcli.cli.options import TRAINING, Options, resume_command, shared_options
-from qdcli.config import Config, parse_score_rule
+from qdcli.config import Config
 from qdcli.errors import QdError
 from qdcli.run.bench.speed import training_speed
 from qdcli.run.folder.logs import read_run
 from qdcli.run.folder.run_toml import read_run_toml
+from qdcli.run.planning.evaluate_plan import EvaluateRequest, plan_evaluate
 from qdcli.run.planning.plan import (
     RunPlan,
-    custom_map,
     default_run_name,
-    episodes_per_seed,
-    finished_seeds,
-    newest_pretrain_run,
     plan_cost,
-    plan_evaluation,
     plan_training,
     seeds_from,
 )
@@ -139,25 +134,6 @@ def _check_pretrain_run(run_dir: Path) -> None:
         raise QdError(f"--from {run_dir}: not a pretrain run (method {method!r})")
 
 
-def _weights_files(weights: Path, seeds: int | None, seed_list: str | None) -> dict[int, Path]:
-    """Seed -> weights file: each chosen seed's of a run folder, or one file for all."""
-    if weights.is_dir():
-        available = finished_seeds(weights)
-        if not available:
-            raise QdError(f"--weights {weights}: no seed=<k>/weights.npz in it")
-        chosen = seeds_from(seeds, seed_list, len(available)) if (seeds or seed_list) else available
-        missing = [s for s in chosen if s not in available]
-        if missing:
-            raise QdError(
-                f"--weights {weights}: has no weights for seeds {missing} "
-                f"(it has {list(available)})"
-            )
-        return {s: weights / f"seed={s}" / "weights.npz" for s in chosen}
-    if weights.is_file():
-        return {s: weights for s in seeds_from(seeds, seed_list, 1)}
-    raise QdError(f"--weights {weights}: no such run folder or weights file")
-
-
 @shared_options(
     "config", "seeds", "seed_list", "workers", "name", "results", "resume", "backend",
     "address", "sets", "dry_run", "measure",
@@ -210,38 +186,18 @@ def evaluate(
 ) -> None:
     """Evaluate frozen weights (e.g. `--weights results/<pretrain run>` = pretrained only)."""
     cfg = opts.config_for(None)
-    if map_name in cfg.maps:
-        map_cfg = cfg.maps[map_name]
-    elif map_name.endswith((".wad", ".WAD")) or Path(map_name).exists():
-        map_cfg = custom_map(Path(map_name), lump, cfg.maps[cfg.evaluation.map])
-    else:
-        raise QdError(
-            f"--map: unknown map {map_name!r} (known: {', '.join(cfg.maps)}, or a .wad path)"
-        )
-    if score is not None:  # the rule is kept in run.toml's [run] table (plan meta)
-        map_cfg = replace(map_cfg, score=parse_score_rule(score))
-    if episodes is not None and episodes < 1:
-        raise QdError(f"--episodes: must be >= 1, got {episodes}")
-    eps = cfg.evaluation.epsilon if epsilon is None else epsilon
-    if not 0.0 <= eps <= 1.0:
-        raise QdError(f"--epsilon: must be in [0, 1], got {eps}")
     if opts.resume and not opts.name:
         raise QdError("--resume needs --name of the run to continue")
-    if weights is None:
-        weights = newest_pretrain_run(opts.results)
-        if weights is None:
-            raise QdError(
-                f"--weights: not given, and {opts.results} holds no complete pretrain run "
-                "to evaluate (run qd pretrain first, or give --weights RUN|FILE)"
-            )
-        typer.echo(f"evaluating {weights}: the newest complete pretrain run in {opts.results}")
-    files = _weights_files(weights, opts.seeds, opts.seed_list)
-    # Default: the config's pretrained-only episodes in total, split over the seeds.
-    total = cfg.evaluation.pretrained_only_episodes
-    n = episodes_per_seed(total, len(files)) if episodes is None else episodes
-    run_dir = opts.results / (opts.name or default_run_name("evaluate", map_cfg.name))
-    # Checks every weights file and option before creating anything on disk.
-    plan = plan_evaluation(cfg, run_dir, files, map_cfg, n, eps, source=weights, record_dir=record)
+    request = EvaluateRequest(
+        weights=weights, map_name=map_name, lump=lump, score=score, episodes=episodes,
+        epsilon=epsilon, seeds=opts.seeds, seed_list=opts.seed_list, name=opts.name,
+        record=record,
+    )  # fmt: skip
+    plan, found = plan_evaluate(cfg, opts.results, request)
+    if found:
+        typer.echo(found)
+    map_cfg, run_dir = plan.tasks[0].map, plan.run_dir
+    n, files = plan.tasks[0].episodes, plan.tasks
     if not _plan_and_run(plan, opts):
         return
     df = read_run(run_dir, "evals", columns=["seed", "score"])

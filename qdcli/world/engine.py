@@ -1,7 +1,7 @@
 """The one low-level place that creates a vizdoom.DoomGame, and map validation.
 
 `create_game` builds a headless, HUD-less engine on one of our PWADs with the
-project's buttons and game variables; the game session (game.py) builds on it.
+project's buttons and game variables; the game session (session.py) builds on it.
 `check_map` loads a WAD in a child process first, because a broken DECORATE lump
 kills the loading process with a segfault inside init() (docs/engine.md). Both read the
 WAD's directory before any engine starts (`wad.check_map_lump`), and every engine is

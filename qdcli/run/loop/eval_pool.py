@@ -10,7 +10,7 @@ and keep one engine per map. Rows come back in submission order (`collect`), so
 evals.parquet is the same file, row for row, as inline.
 
 Checkpoints: a checkpoint never refers to an unfinished evaluation. The seed loop
-waits for every submitted evaluation (`wait_all`) before it writes one, so resuming
+waits for every submitted evaluation (`collect(wait=True)`) before it writes one, so resuming
 needs nothing beyond today's checkpoint. That puts a wait on the critical path only
 where a checkpoint falls while an evaluation is still running (with offloading the
 loop no longer checkpoints right after each evaluation, only at `checkpoint_every`

@@ -13,11 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from qdcli.agent.build import build_agent, weights_file_modules
+from qdcli.agent.build import weights_file_agent
 from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.modules import Module
-from qdcli.config import Config
 from qdcli.run.folder.logs import EVALS, log_path, write_log
 from qdcli.run.loop.compiled_steps import CompiledSteps
 from qdcli.run.loop.episode import play_episode
@@ -101,23 +100,6 @@ def evaluate_agent(
         if on_episode is not None:
             on_episode(i, result)
     return rows
-
-
-def frozen_agent(
-    cfg: Config, modules: list[Module], weights: Path | list[np.ndarray], seed: int
-) -> ModularAgent:
-    """An agent of `modules` holding `weights` (a weights file, or one matrix per module
-    in the modules' layouts), for frozen play."""
-    return build_agent(cfg, modules, np.random.default_rng([seed, 0xE7A1]), weights)
-
-
-def weights_file_agent(cfg: Config, weights: Path, seed: int) -> tuple[list[Module], ModularAgent]:
-    """The combined agent of a weights file, converted exactly as `finetune` converts it
-    (each module's bias column dropped when the finetune method has no bias), so the
-    "pretrained only" line is the finetune runs' starting point. Refuses a missing,
-    corrupt or incompatible file with one line."""
-    modules = weights_file_modules(cfg, weights, cfg.methods["finetune"].bias)
-    return modules, frozen_agent(cfg, modules, weights, seed)
 
 
 def run_evaluation(

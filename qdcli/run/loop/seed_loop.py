@@ -18,19 +18,11 @@ from pathlib import Path
 import numpy as np
 
 from qdcli.agent import schedules
-from qdcli.agent.build import build_agent
+from qdcli.agent.build import build_agent, combined_agent, write_final_weights
 from qdcli.agent.compiled_step import END
 from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.modules import Module, build_modules, features_of
-from qdcli.agent.weights import (
-    ModuleWeights,
-    load_init_weights,
-    load_weights,
-    module_fingerprint,
-    transfer_weights,
-)
-from qdcli.agent.weights import save_weights as write_weights_file
 from qdcli.errors import EngineCrash, QdError
 from qdcli.run.folder.checkpoint import (
     Checkpoint,
@@ -43,7 +35,7 @@ from qdcli.run.folder.logs import EPISODES, EVALS, log_path, read_log, seed_dir,
 from qdcli.run.loop.compiled_steps import CompiledSteps, engine_step
 from qdcli.run.loop.episode import EpisodeTally
 from qdcli.run.loop.eval_pool import EvalPool, evaluate_point
-from qdcli.run.loop.evaluation import SessionFactory, frozen_agent, run_evaluation
+from qdcli.run.loop.evaluation import SessionFactory, run_evaluation
 from qdcli.run.loop.progress import Progress, ProgressFn
 from qdcli.run.loop.tasks import (
     EvalTask,
@@ -368,57 +360,31 @@ class _Seed:
         self, phase: Phase, agent: ModularAgent
     ) -> tuple[list[Module], ModularAgent]:
         """The agent an evaluation plays: the training agent itself, or for a phase with
-        frozen modules the combined agent of the trained modules' current weights and
-        the frozen modules' init weights, all laid out with the phase's eval_bias."""
+        frozen modules the combined agent (agent/build.py)."""
         fov = self.cfg.game.fov
         if not phase.frozen:
             return build_modules(self.cfg.modules, phase.modules, fov, phase.bias), agent
         assert phase.init_weights is not None
-        names = tuple(m for m in self.cfg.module_names if m in phase.modules or m in phase.frozen)
         bias = phase.bias if phase.eval_bias is None else phase.eval_bias
-        modules = build_modules(self.cfg.modules, names, fov, bias)
-        frozen = [m for m in modules if m.name in phase.frozen]
-        weights = dict(
-            zip(
-                phase.frozen,
-                load_init_weights(phase.init_weights, self.cfg, frozen),
-                strict=True,
-            )
-        )
-        trained = build_modules(self.cfg.modules, phase.modules, fov, phase.bias)
-        for t, m in zip(trained, [m for m in modules if m.name in phase.modules], strict=True):
-            weights[m.name] = transfer_weights(
-                agent.weights[t.name], t.layout.bias_index, m.n_features, m.layout.bias_index
-            )
-        return modules, frozen_agent(
-            self.cfg, modules, [weights[m.name] for m in modules], self.task.seed
-        )
+        return combined_agent(
+            self.cfg, agent, phase.modules, phase.bias, phase.frozen, phase.init_weights, bias,
+            self.task.seed,
+        )  # fmt: skip
 
     def _write_weights(self, st: _SeedState) -> None:
         """weights.npz: every trained module's final weights, and the frozen modules'
         exactly as their init file holds them (so the file is the evaluated agent)."""
-        actions = self.cfg.game.actions
-        entries = []
-        for name in self.cfg.module_names:
-            if name in st.finished:
-                phase = next(p for p in self.task.phases if name in p.modules)
-                entries.append(
-                    ModuleWeights(
-                        name,
-                        st.finished[name],
-                        phase.bias,
-                        module_fingerprint(actions, self.cfg.modules[name]),
-                    )
-                )
-                continue
-            source = next((p.init_weights for p in self.task.phases if name in p.frozen), None)
-            if source is not None:
-                entries.append(load_weights(source).modules[name])
-        # A monolithic agent over several modules learned one joint Q (weights.py).
-        joint = self.cfg.agent.arbitrator == "monolithic" and any(
-            len(p.modules) > 1 for p in self.task.phases
+        bias: dict[str, bool] = {}
+        frozen_from: dict = {}
+        for p in self.task.phases:  # the first phase that names a module
+            for name in p.modules:
+                bias.setdefault(name, p.bias)
+            for name in p.frozen:
+                frozen_from.setdefault(name, p.init_weights)
+        joint = any(len(p.modules) > 1 for p in self.task.phases)
+        write_final_weights(
+            self.dir / "weights.npz", self.cfg, st.finished, bias, frozen_from, joint_run=joint
         )
-        write_weights_file(self.dir / "weights.npz", actions, entries, joint=joint)
 
     def _report(
         self,

@@ -21,7 +21,6 @@ from qdcli.agent.weights import check_compatible, load_weights
 from qdcli.config import Config, MapConfig, ScoreRule
 from qdcli.errors import QdError
 from qdcli.run.folder.logs import seed_dir
-from qdcli.run.folder.run_toml import read_run_toml
 from qdcli.run.loop.evaluation import check_eval_task
 from qdcli.run.loop.tasks import EvalTask, Phase, SeedTask, Task, evals_due, task_work
 from qdcli.world.session import resolve_wad
@@ -291,23 +290,6 @@ def finished_seeds(run_dir: Path) -> tuple[int, ...]:
     return tuple(
         sorted(int(p.parent.name.split("=")[1]) for p in Path(run_dir).glob("seed=*/weights.npz"))
     )
-
-
-def newest_pretrain_run(results: Path) -> Path | None:
-    """The most recently started pretrain run under `results` (its run folders, and those
-    of experiment grids one level down) whose every seed has finished; None if none."""
-    found = []
-    for toml in (*Path(results).glob("*/run.toml"), *Path(results).glob("*/*/run.toml")):
-        try:
-            run = read_run_toml(toml.parent).run
-        except (OSError, UnicodeDecodeError, QdError):
-            continue  # not a run someone can evaluate; other commands name the problem
-        seeds = run.get("seeds")
-        if run.get("method") != "pretrain" or not isinstance(seeds, list) or not seeds:
-            continue
-        if set(seeds) <= set(finished_seeds(toml.parent)):
-            found.append((str(run.get("started", "")), toml.stat().st_mtime, toml.parent))
-    return max(found)[2] if found else None
 
 
 def custom_map(wad: Path, lump: str, like: MapConfig) -> MapConfig:

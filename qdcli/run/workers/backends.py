@@ -2,7 +2,7 @@
 
 Seeds are independent and fully seeded, so how many run at once, where, and how
 often a worker dies never changes their results: a seed task always starts by
-resuming from its own checkpoint (`runner.run_seed`), and a checkpoint is written
+resuming from its own checkpoint (`run/loop/seed_loop.run_seed`), and a checkpoint is written
 with the logs at an episode boundary, so a rerun replays nothing twice.
 
 Backends (`run_tasks(..., backend=...)`):
