@@ -1,5 +1,6 @@
 """Tests of qdcli.stats: hand-checkable matrices, and scipy as the reference where exact."""
 
+import math
 import time
 
 import numpy as np
@@ -123,27 +124,6 @@ def test_min_max_ignores_nan():
 # ------------------------------------------------------------------ t interval
 
 
-@pytest.mark.parametrize("df", [1, 2, 3, 4, 5, 9, 19, 49, 100, 1000, 0.5, 2.5])
-@pytest.mark.parametrize("p", [0.5001, 0.6, 0.8, 0.9, 0.95, 0.975, 0.995, 0.9995, 0.025, 1e-6])
-def test_t_quantile_matches_scipy(p, df):
-    expected = sps.t.ppf(p, df)
-    assert stats.t_quantile(p, df) == pytest.approx(expected, rel=1e-10, abs=1e-12)
-
-
-def test_t_quantile_closed_forms():
-    # df = 1 is Cauchy, df = 2 has a closed form too.
-    assert stats.t_quantile(0.975, 1) == pytest.approx(np.tan(np.pi * 0.475), rel=1e-12)
-    p = 0.9
-    assert stats.t_quantile(p, 2) == pytest.approx((2 * p - 1) / np.sqrt(2 * p * (1 - p)))
-    assert stats.t_quantile(0.5, 3) == 0.0
-
-
-@pytest.mark.parametrize("args", [(0.0, 3), (1.0, 3), (0.9, 0), (0.9, -1)])
-def test_t_quantile_rejects_bad_input(args):
-    with pytest.raises(QdError):
-        stats.t_quantile(*args)
-
-
 def test_t_interval_matches_scipy_exactly():
     m = np.random.default_rng(3).normal(10, 2, size=(7, 5))
     mean, lo, hi = stats.mean_ci(m, method="t", confidence=0.9)
@@ -151,6 +131,11 @@ def test_t_interval_matches_scipy_exactly():
     np.testing.assert_allclose(mean, m.mean(axis=0), rtol=1e-14)
     np.testing.assert_allclose(lo, elo, rtol=1e-10)
     np.testing.assert_allclose(hi, ehi, rtol=1e-10)
+
+
+def test_mean_ci_defaults_to_the_t_interval_without_an_rng():
+    m = np.array([[0.0], [2.0]])
+    assert stats.mean_ci(m) == stats.mean_ci(m, method="t")
 
 
 def test_t_interval_hand_case():
@@ -175,7 +160,7 @@ def test_t_interval_nan_columns_use_their_own_seed_count():
 def test_bootstrap_ci_close_to_scipy_percentile_bootstrap():
     rng = np.random.default_rng(0)
     m = rng.gamma(2.0, 3.0, size=(20, 4))
-    mean, lo, hi = stats.mean_ci(m, n_boot=20000, rng=np.random.default_rng(1))
+    mean, lo, hi = stats.mean_ci(m, method="bootstrap", n_boot=20000, rng=np.random.default_rng(1))
     res = sps.bootstrap(
         (m,), np.mean, axis=0, n_resamples=20000, method="percentile", random_state=2
     )
@@ -188,7 +173,7 @@ def test_bootstrap_ci_close_to_scipy_percentile_bootstrap():
 
 def test_bootstrap_constant_column_has_zero_width():
     m = np.array([[2.0, 1.0], [2.0, 3.0], [2.0, 5.0]])
-    _, lo, hi = stats.mean_ci(m, n_boot=500, rng=np.random.default_rng(0))
+    _, lo, hi = stats.mean_ci(m, method="bootstrap", n_boot=500, rng=np.random.default_rng(0))
     assert lo[0] == hi[0] == 2.0
     assert 1.0 <= lo[1] < 3.0 < hi[1] <= 5.0
 
@@ -196,14 +181,14 @@ def test_bootstrap_constant_column_has_zero_width():
 def test_bootstrap_is_deterministic_for_a_seed_and_chunking_does_not_matter(monkeypatch):
     m = np.random.default_rng(5).normal(size=(10, 30))
     m[::3, ::4] = NAN
-    a = stats.mean_ci(m, n_boot=300, rng=np.random.default_rng(9))
-    b = stats.mean_ci(m, n_boot=300, rng=np.random.default_rng(9))
+    a = stats.mean_ci(m, method="bootstrap", n_boot=300, rng=np.random.default_rng(9))
+    b = stats.mean_ci(m, method="bootstrap", n_boot=300, rng=np.random.default_rng(9))
     monkeypatch.setattr(stats, "_CHUNK_ELEMENTS", 7)  # many tiny chunks, same draws
-    c = stats.mean_ci(m, n_boot=300, rng=np.random.default_rng(9))
+    c = stats.mean_ci(m, method="bootstrap", n_boot=300, rng=np.random.default_rng(9))
     for x, y, z in zip(a, b, c, strict=True):
         np.testing.assert_array_equal(x, y)
         np.testing.assert_array_equal(x, z)
-    d = stats.mean_ci(m, n_boot=300, rng=np.random.default_rng(10))
+    d = stats.mean_ci(m, method="bootstrap", n_boot=300, rng=np.random.default_rng(10))
     assert not np.array_equal(a[1], d[1])
 
 
@@ -231,7 +216,7 @@ def test_mean_ci_rejects_bad_arguments():
     with pytest.raises(QdError, match="confidence"):
         stats.mean_ci(m, method="t", confidence=95)
     with pytest.raises(TypeError, match="rng"):
-        stats.mean_ci(m)  # bootstrap without an explicit rng
+        stats.mean_ci(m, method="bootstrap")  # bootstrap without an explicit rng
     with pytest.raises(QdError, match="matrix"):
         stats.mean_ci(np.ones((2, 2, 2)), method="t")
 
@@ -295,6 +280,111 @@ def test_probability_of_improvement_rejects_empty():
         stats.probability_of_improvement(np.array([NAN]), np.array([1.0]))
 
 
+def test_bin_extremes_are_single_episodes_of_all_seeds():
+    grid = np.array([10.0, 20.0, 30.0])
+    # Bin 0 holds 1, 7 and 4 (two seeds mixed): its lowest and highest episode are 1 and 7,
+    # while per-seed means would be (1 + 7) / 2 and 4. Bin 1 has one episode, bin 2 none.
+    steps = np.array([3, 5, 9, 15, 31])
+    values = np.array([1.0, 7.0, 4.0, 2.0, 99.0])
+    lo, hi = stats.bin_extremes(steps, values, grid)
+    np.testing.assert_array_equal(lo, [1.0, 2.0, NAN])
+    np.testing.assert_array_equal(hi, [7.0, 2.0, NAN])
+    curve = stats.aggregate_curve(np.array([0, 0, 1, 1, 1]), steps, values, grid)
+    np.testing.assert_array_equal(curve["min"], [4.0, 2.0, NAN])  # seed 0: 4, seed 1: 4
+    np.testing.assert_array_equal(curve["min_episode"], [1.0, 2.0, NAN])
+
+
+# ------------------------------------------------------------- Welch, Newcombe, power
+
+
+def test_welch_hand_case_and_scipy():
+    # x = (0, 2, 4): mean 2, var 4; y = (10, 14): mean 12, var 8. se^2 = 4/3 + 8/2 = 16/3;
+    # df = (16/3)^2 / ((4/3)^2 / 2 + 4^2 / 1) = 1.68421...
+    diff, lo, hi, df = stats.welch_ci(np.array([0.0, 2, 4]), np.array([10.0, 14]))
+    assert diff == -10.0
+    assert df == pytest.approx((16 / 3) ** 2 / ((4 / 3) ** 2 / 2 + 16), rel=1e-12)
+    half = sps.t.ppf(0.975, df) * np.sqrt(16 / 3)
+    assert (lo, hi) == pytest.approx((-10 - half, -10 + half), rel=1e-12)
+    ref = sps.ttest_ind([0.0, 2, 4], [10.0, 14], equal_var=False).confidence_interval()
+    assert (lo, hi) == pytest.approx((ref.low, ref.high), rel=1e-10)
+
+
+def test_welch_needs_two_values_each_and_handles_zero_spread():
+    assert np.isnan(stats.welch_ci(np.array([1.0]), np.array([1.0, 2.0]))[1])
+    assert stats.welch_ci(np.array([3.0, 3.0]), np.array([1.0, 1.0]))[:3] == (2.0, 2.0, 2.0)
+
+
+def test_newcombe_variance_is_hanley_mcneil_with_n_star():
+    # Hanley-McNeil at theta, with Q1 = theta / (2 - theta), Q2 = 2 theta^2 / (1 + theta)
+    # and both (n - 1) replaced by N* = (3 + 5) / 2 - 1 = 3.
+    t, nx, ny = 0.7, 3, 5
+    q1, q2 = t / (2 - t), 2 * t * t / (1 + t)
+    hm = (t * (1 - t) + 3 * (q1 - t * t) + 3 * (q2 - t * t)) / (nx * ny)
+    assert stats.newcombe_variance(t, nx, ny) == pytest.approx(hm, rel=1e-14)
+
+
+def test_newcombe_interval_4_vs_4_separated_is_not_a_point():
+    # theta_hat = 1, m = n = 4, N* = 3: the lower bound solves
+    # (1 - t)^2 = z^2 t (1 - t) / 16 [1 + 3 (1 - t) / (2 - t) + 3 t / (1 + t)]; divided by
+    # (1 - t) and multiplied by (2 - t)(1 + t) it is a cubic, solved here by np.roots.
+    z2 = sps.norm.ppf(0.975) ** 2
+    c = z2 / 16
+    left = np.polymul(np.polymul([-1, 1], [-1, 2]), [1, 1])  # (1 - t)(2 - t)(1 + t)
+    inner = np.polyadd(np.polyadd(np.polymul([-1, 2], [1, 1]), 3 * np.polymul([-1, 1], [1, 1])),
+                       3 * np.polymul([1, 0], [-1, 2]))  # fmt: skip
+    roots = np.roots(np.polysub(left, c * np.polymul([1, 0], inner)))
+    real = [r.real for r in roots if abs(r.imag) < 1e-12 and 0 < r.real < 1]
+    assert len(real) == 1
+    lo, hi = stats.newcombe_interval(1.0, 4, 4)
+    assert lo == pytest.approx(real[0], abs=1e-10) and hi == 1.0
+    assert lo == pytest.approx(0.5823, abs=1e-4)
+    point, plo, phi = stats.probability_of_improvement_ci(np.arange(4.0) + 10, np.arange(4.0))
+    assert (point, plo, phi) == (1.0, lo, hi)
+
+
+def test_newcombe_interval_symmetry_and_bounds():
+    lo, hi = stats.newcombe_interval(0.5, 6, 6)
+    assert lo == pytest.approx(1 - hi, abs=1e-12) and 0 < lo < 0.5 < hi < 1
+    a = stats.newcombe_interval(0.8, 5, 7)
+    b = stats.newcombe_interval(0.2, 7, 5)  # P(Y > X) = 1 - P(X > Y), sizes swapped
+    assert a == pytest.approx((1 - b[1], 1 - b[0]), abs=1e-10)
+    z = sps.norm.ppf(0.975)
+    for bound in a:  # each bound solves the score equation
+        assert abs(0.8 - bound) == pytest.approx(
+            z * np.sqrt(stats.newcombe_variance(bound, 5, 7)), abs=1e-9
+        )
+    # More seeds, narrower.
+    wide, narrow = stats.newcombe_interval(0.7, 4, 4), stats.newcombe_interval(0.7, 20, 20)
+    assert wide[1] - wide[0] > narrow[1] - narrow[0]
+
+
+def test_probability_of_improvement_ci_rejects_an_unknown_method():
+    with pytest.raises(QdError, match="P\\(X > Y\\) interval"):
+        stats.probability_of_improvement_ci(np.ones(2), np.ones(2), method="exact")
+
+
+@pytest.mark.parametrize(
+    ("d", "groups", "n"),
+    # The usual table (two-sided 5%, 80% power): one-sample/paired d = 1 needs 10, d = 0.5
+    # needs 34; two independent groups need 17 and 64 per group (Cohen 1988; G*Power).
+    [(1.0, 1, 10), (0.5, 1, 34), (1.0, 2, 17), (0.5, 2, 64)],
+)
+def test_seeds_needed_matches_the_textbook_table(d, groups, n):
+    assert stats.seeds_needed(d * 3.0, 3.0, groups=groups) == n  # only d = effect / sd counts
+    assert (
+        stats.t_power(d, 1.0, n, groups=groups) >= 0.8 > stats.t_power(d, 1.0, n - 1, groups=groups)
+    )
+
+
+def test_seeds_needed_edges():
+    assert stats.seeds_needed(0.0, 1.0) is None
+    assert stats.seeds_needed(math.nan, 1.0) is None
+    assert stats.seeds_needed(1.0, 0.0) == 2
+    assert stats.seeds_needed(100.0, 1.0) == 2  # huge effect: the fewest a t interval takes
+    assert stats.seeds_needed(0.001, 1.0, max_n=50) is None
+    assert stats.seeds_needed(-1.0, 1.0) == 10  # the side does not matter, the size does
+
+
 # ------------------------------------------------------------------ speed
 
 
@@ -307,7 +397,7 @@ def test_twenty_seeds_of_100k_episodes_aggregate_fast():
     start = time.perf_counter()
     grid = stats.common_grid(step.max(), 200)
     _, m = stats.seed_matrix(seed, step, values, grid)
-    mean, lo, hi = stats.mean_ci(m, n_boot=2000, rng=np.random.default_rng(1))
+    mean, lo, hi = stats.mean_ci(m, method="bootstrap", n_boot=2000, rng=np.random.default_rng(1))
     elapsed = time.perf_counter() - start
     assert m.shape == (20, 200)
     assert np.all(lo <= mean) and np.all(mean <= hi)

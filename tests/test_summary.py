@@ -117,7 +117,9 @@ def test_renderers(tmp_path):
     md = summary.render_markdown(rows, pairs)
     lines = md.splitlines()
     assert lines[0].startswith("| run | method | seeds |") and lines[1].startswith("| --- |")
-    assert "200.0 [" in md and "| a | b | 1.00 [1.00, 1.00] |" in md
+    # 3 seeds above 3 seeds: Newcombe's interval keeps room below 1 (a bootstrap: [1, 1]).
+    assert "200.0 [" in md and "| a | b | 1.00 [0.50, 1.00] |" in md
+    assert "P(X > Y) [95% CI, Newcombe score interval]" in md
     tables = summary.render_tables(rows, pairs)
     # Scores, behaviour (obey rates), pairs: each table narrow enough for a terminal.
     assert [t.row_count for t in tables] == [2, 2, 1]

@@ -7,6 +7,14 @@ matrix is summarised across seeds.
 
 Conventions: a "matrix" is a float array of shape (seeds, points); NaN marks a bin in
 which a seed has no episode. Intervals are two-sided with level `confidence`.
+
+Few seeds: a percentile bootstrap over n seeds is too narrow for small n (it uses z,
+not t, and the plug-in spread; at n = 4 its 95% interval of a normal mean covers about
+80%, measured), and a bootstrap of P(X > Y) between two separated groups gives 1 [1, 1].
+So means get Student's t interval (`mean_ci(method="t")`, the default; `welch_ci` for
+a difference between two runs), P(X > Y) gets Newcombe's score interval
+(`newcombe_interval`, his method 5), and `seeds_needed` turns a per-seed spread into the
+seeds a t interval needs. The bootstrap stays as an option. Quantiles: scipy.stats.
 """
 
 from __future__ import annotations
@@ -15,10 +23,14 @@ import math
 import warnings
 
 import numpy as np
+from scipy import optimize
+from scipy import stats as sps
 
 from qdcli.errors import QdError
 
-METHODS = ("bootstrap", "t")
+METHODS = ("t", "bootstrap")  # mean_ci's methods; the first is the default
+
+POI_METHODS = ("newcombe", "bootstrap")  # probability_of_improvement_ci's; the first is the default
 
 # Bootstrap work is done in chunks of resamples so the gathered (chunk, seeds, points)
 # arrays stay around 16 MB whatever n_boot is.
@@ -113,6 +125,26 @@ def seed_matrix(
     with np.errstate(invalid="ignore", divide="ignore"):
         matrix = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
     return seed_ids, matrix.reshape(seed_ids.size, grid.size)
+
+
+def bin_extremes(
+    step_end: np.ndarray, values: np.ndarray, grid: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Lowest and highest single episode value within each step bin, over all rows given
+    (all seeds together): the thesis's Figures 8/10/12/14, "the highest and lowest scores
+    obtained each episode across runs", on a step grid.
+
+    step_end, values: (rows,) of any number of seeds; grid: (points,) right edges,
+    binned as in `bin_by_step`. Returns two (points,) arrays, NaN where a bin is empty.
+    """
+    grid = _check_grid(grid)
+    idx, values, keep = _bin_index(step_end, values, grid)
+    lo = np.full(grid.size, np.inf)
+    hi = np.full(grid.size, -np.inf)
+    np.minimum.at(lo, idx[keep], values[keep])
+    np.maximum.at(hi, idx[keep], values[keep])
+    empty = np.isinf(lo)
+    return np.where(empty, np.nan, lo), np.where(empty, np.nan, hi)
 
 
 # --------------------------------------------------------------------- point estimates
@@ -215,123 +247,6 @@ def _poi_resamples(rx: np.ndarray, ry: np.ndarray, m: int) -> np.ndarray:
     return wins.sum(axis=1) / (nx * ny)
 
 
-# ----------------------------------------------------------------- Student-t quantile
-
-
-def _betacf(a: float, b: float, x: float) -> float:
-    """Continued fraction for the incomplete beta (modified Lentz, Numerical Recipes)."""
-    tiny = 1e-300
-    qab, qap, qam = a + b, a + 1.0, a - 1.0
-    c, d = 1.0, 1.0 - qab * x / qap
-    d = 1.0 / (d if abs(d) > tiny else tiny)
-    h = d
-    for m in range(1, 100_000):
-        m2 = 2 * m
-        aa = m * (b - m) * x / ((qam + m2) * (a + m2))
-        d = 1.0 + aa * d
-        d = 1.0 / (d if abs(d) > tiny else tiny)
-        c = 1.0 + aa / c
-        c = c if abs(c) > tiny else tiny
-        h *= d * c
-        aa = -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))
-        d = 1.0 + aa * d
-        d = 1.0 / (d if abs(d) > tiny else tiny)
-        c = 1.0 + aa / c
-        c = c if abs(c) > tiny else tiny
-        delta = d * c
-        h *= delta
-        if abs(delta - 1.0) < 1e-16:
-            return h
-    raise ArithmeticError("incomplete beta continued fraction did not converge")
-
-
-def _betainc(a: float, b: float, x: float, y: float) -> float:
-    """Regularized incomplete beta I_x(a, b) for a, b > 0, 0 <= x <= 1 and y = 1 - x.
-
-    y is passed in, not computed, because near x = 1 the caller can form it without
-    the cancellation of 1 - x (the t quantile near p = 0.5 needs that).
-    """
-    if x <= 0.0:
-        return 0.0
-    if y <= 0.0:
-        return 1.0
-    log_front = (
-        math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log(y)
-    )
-    front = math.exp(log_front)
-    # The continued fraction converges fast only on this side of the mean; use the
-    # symmetry I_x(a, b) = 1 - I_{1-x}(b, a) on the other.
-    if x < (a + 1.0) / (a + b + 2.0):
-        return front * _betacf(a, b, x) / a
-    return 1.0 - front * _betacf(b, a, y) / b
-
-
-def _t_sf(t: float, df: float) -> float:
-    """Upper tail P(T > t) of Student's t for t >= 0, computed directly (no 1 - cdf)."""
-    t2 = t * t
-    return 0.5 * _betainc(0.5 * df, 0.5, df / (df + t2), t2 / (df + t2))
-
-
-def _t_centre(t: float, df: float) -> float:
-    """P(0 < T < t) of Student's t for t >= 0: accurate where the upper tail is ~0.5."""
-    t2 = t * t
-    return 0.5 * _betainc(0.5, 0.5 * df, t2 / (df + t2), df / (df + t2))
-
-
-def _t_pdf(t: float, df: float) -> float:
-    log_norm = math.lgamma(0.5 * (df + 1.0)) - math.lgamma(0.5 * df) - 0.5 * math.log(df * math.pi)
-    return math.exp(log_norm - 0.5 * (df + 1.0) * math.log1p(t * t / df))
-
-
-def t_quantile(p: float, df: float) -> float:
-    """Quantile (inverse CDF) of Student's t with `df` > 0 degrees of freedom, p in (0, 1).
-
-    NumPy has none and the library must not need scipy, so the upper tail is computed
-    from the regularized incomplete beta and inverted by Newton steps kept inside a
-    bisection bracket (Newton alone overshoots in the heavy tails of small df).
-    Matches scipy.stats.t.ppf to ~1e-12 relative.
-    """
-    if not 0.0 < p < 1.0:
-        raise QdError(f"quantile level must be in (0, 1), got {p}")
-    if not df > 0:
-        raise QdError(f"degrees of freedom must be positive, got {df}")
-    if p == 0.5:
-        return 0.0
-    if p < 0.5:
-        return -t_quantile(1.0 - p, df)
-    # Solve excess(t) = 0 for t > 0, excess decreasing with slope -pdf. Near the centre
-    # aim at P(0 < T < t) = p - 0.5 (exact in floating point) rather than at the tail
-    # 1 - p, whose rounding would swamp a quantile close to zero.
-    if p < 0.75:
-        target, prob = p - 0.5, _t_centre
-        sign = -1.0
-    else:
-        target, prob = 1.0 - p, _t_sf
-        sign = 1.0
-
-    def excess(x: float) -> float:
-        return sign * (prob(x, df) - target)
-
-    lo, hi = 0.0, 1.0
-    while excess(hi) > 0:
-        lo, hi = hi, hi * 2.0
-    t = 0.5 * (lo + hi)
-    for _ in range(200):
-        f = excess(t)
-        if f > 0:
-            lo = t
-        else:
-            hi = t
-        step = f / _t_pdf(t, df)  # d excess / dt = -pdf, so Newton is t + f / pdf
-        new = t + step
-        if not lo < new < hi:
-            new = 0.5 * (lo + hi)
-        if abs(new - t) <= 1e-15 * max(1.0, abs(t)):
-            return new
-        t = new
-    return t
-
-
 # ------------------------------------------------------------------ interval estimates
 
 
@@ -384,15 +299,16 @@ def mean_ci(
     matrix: np.ndarray,
     *,
     confidence: float = 0.95,
-    method: str = "bootstrap",
+    method: str = "t",
     n_boot: int = 2000,
     rng: np.random.Generator | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Mean across seeds with a confidence interval at every point.
 
     matrix: (seeds, points) (or (seeds,) for one point); NaN = seed missing there.
-    method: "bootstrap" = percentile bootstrap over seeds (needs `rng`, `n_boot`
-    resamples); "t" = mean +- t_{(1+c)/2, k-1} * sd / sqrt(k) with k the seeds present.
+    method: "t" = mean +- t_{(1+c)/2, k-1} * sd / sqrt(k) with k the seeds present (the
+    default: right at any k if seeds are roughly normal, and not too narrow at small k);
+    "bootstrap" = percentile bootstrap over seeds (needs `rng`, `n_boot` resamples).
     Returns (mean, lo, hi), each (points,). Mean is NaN where no seed is present; lo and
     hi are NaN where fewer than 2 seeds are present (one seed says nothing about spread).
     """
@@ -406,8 +322,8 @@ def mean_ci(
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # columns with k < 2
             sd = np.nanstd(matrix, axis=0, ddof=1)
-        quant = {int(n): t_quantile(0.5 + confidence / 2, n - 1) for n in np.unique(k[k >= 2])}
-        t = np.array([quant.get(int(n), np.nan) for n in k])
+        with np.errstate(invalid="ignore"):
+            t = np.where(k >= 2, sps.t.ppf(0.5 + confidence / 2, np.maximum(k, 2) - 1), np.nan)
         with np.errstate(invalid="ignore", divide="ignore"):
             half = t * sd / np.sqrt(k)
         lo, hi = mean - half, mean + half
@@ -451,19 +367,29 @@ def probability_of_improvement_ci(
     x: np.ndarray,
     y: np.ndarray,
     *,
+    method: str = "newcombe",
     n_boot: int = 2000,
     confidence: float = 0.95,
     rng: np.random.Generator | None = None,
 ) -> tuple[float, float, float]:
-    """`probability_of_improvement(x, y)` with a percentile-bootstrap interval.
+    """`probability_of_improvement(x, y)` with an interval.
 
-    x: (n_x,), y: (n_y,) per-seed scores; the two methods' seeds are resampled
-    independently (they are different runs), as rliable does.
-    Returns (poi, lo, hi).
+    x: (n_x,), y: (n_y,) per-seed scores of two different runs.
+    method: "newcombe" (default) = `newcombe_interval`, a score interval that does not
+    shrink to a point when the groups are separated (4 vs 4 seeds, all of x above all
+    of y: 1.00 [0.58, 1.00], not the bootstrap's 1.00 [1.00, 1.00]); "bootstrap" =
+    percentile bootstrap resampling each run's seeds independently (rliable's, needs
+    `rng`). Returns (poi, lo, hi).
     """
     confidence = _check_confidence(confidence)
+    if method not in POI_METHODS:
+        raise QdError(f"unknown P(X > Y) interval {method!r}; expected one of "
+                      f"{', '.join(POI_METHODS)}")  # fmt: skip
     x, y = _clean_scores(x, "x"), _clean_scores(y, "y")
     point = probability_of_improvement(x, y)
+    if method == "newcombe":
+        lo, hi = newcombe_interval(point, x.size, y.size, confidence=confidence)
+        return point, lo, hi
     rng = _check_rng(rng)
     n_boot = int(n_boot)
     boot = np.empty(n_boot)
@@ -478,6 +404,131 @@ def probability_of_improvement_ci(
     return point, float(lo), float(hi)
 
 
+def newcombe_variance(theta: float, n_x: int, n_y: int) -> float:
+    """Variance of the Mann-Whitney estimate of P(X > Y) = theta, Newcombe's form.
+
+    Hanley and McNeil's variance with its Q1 = theta / (2 - theta) and Q2 = 2 theta^2 /
+    (1 + theta) written out, and both group sizes minus one replaced by N* = (n_x +
+    n_y) / 2 - 1 (Newcombe 2006, Stat Med 25:559, methods 4 and 5):
+        theta (1 - theta) / (n_x n_y) * [1 + N* ((1 - theta) / (2 - theta) + theta / (1 + theta))]
+    """
+    n_star = (n_x + n_y) / 2.0 - 1.0
+    bracket = 1.0 + n_star * ((1.0 - theta) / (2.0 - theta) + theta / (1.0 + theta))
+    return theta * (1.0 - theta) / (n_x * n_y) * bracket
+
+
+def newcombe_interval(
+    theta: float, n_x: int, n_y: int, *, confidence: float = 0.95
+) -> tuple[float, float]:
+    """Newcombe's score interval (method 5) for P(X > Y) from n_x and n_y values.
+
+    The bounds are the two solutions theta of (theta_hat - theta)^2 = z^2 V(theta), with V
+    `newcombe_variance` at theta itself (not at theta_hat, which is what lets a
+    separated result 1.0 keep a lower bound below 1, as Wilson's interval does for a
+    proportion). z = the normal quantile at (1 + confidence) / 2. Returns (lo, hi) in
+    [0, 1]; (nan, nan) with a group of fewer than 1 value.
+    """
+    confidence = _check_confidence(confidence)
+    if n_x < 1 or n_y < 1 or not 0.0 <= theta <= 1.0:
+        return math.nan, math.nan
+    z = float(sps.norm.ppf(0.5 + confidence / 2))
+
+    def gap(t: float) -> float:  # > 0 outside the interval, < 0 inside
+        return abs(theta - t) - z * math.sqrt(max(newcombe_variance(t, n_x, n_y), 0.0))
+
+    # At theta_hat = 0 or 1 the variance there is 0, so gap(theta_hat) = 0 is no inside
+    # point; one just inside is (the variance grows like the distance, the gap like its
+    # square root).
+    inside = min(max(theta, 1e-12), 1.0 - 1e-12)
+    lo = 0.0 if gap(0.0) <= 0 else optimize.brentq(gap, 0.0, inside, xtol=1e-14)
+    hi = 1.0 if gap(1.0) <= 0 else optimize.brentq(gap, inside, 1.0, xtol=1e-14)
+    return float(lo), float(hi)
+
+
+def welch_ci(
+    x: np.ndarray, y: np.ndarray, *, confidence: float = 0.95
+) -> tuple[float, float, float, float]:
+    """mean(x) - mean(y) of two independent runs' per-seed values, Welch's t interval.
+
+    x: (n_x,), y: (n_y,); NaN values dropped. The standard error is sqrt(s_x^2 / n_x +
+    s_y^2 / n_y) and the degrees of freedom Welch-Satterthwaite's, so unequal spreads
+    and seed counts are allowed. Returns (difference, lo, hi, df); lo, hi and df are NaN
+    when either run has fewer than 2 values, and lo = hi = the difference when both
+    spreads are 0.
+    """
+    confidence = _check_confidence(confidence)
+    x, y = _clean_scores(x, "x"), _clean_scores(y, "y")
+    diff = float(x.mean() - y.mean())
+    if x.size < 2 or y.size < 2:
+        return diff, math.nan, math.nan, math.nan
+    vx, vy = x.var(ddof=1) / x.size, y.var(ddof=1) / y.size
+    se2 = vx + vy
+    if se2 == 0.0:
+        return diff, diff, diff, math.nan
+    df = se2**2 / (vx**2 / (x.size - 1) + vy**2 / (y.size - 1))
+    half = float(sps.t.ppf(0.5 + confidence / 2, df)) * math.sqrt(se2)
+    return diff, diff - half, diff + half, float(df)
+
+
+# ------------------------------------------------------------------------- power
+
+
+def t_power(effect: float, sd: float, n: int, *, groups: int = 1, confidence: float = 0.95):
+    """Chance that a t interval at `confidence` lies entirely on the effect's side of 0.
+
+    effect: the true mean (groups=1: of one run's, or of paired, per-seed values) or
+    difference of means (groups=2: two independent runs of n seeds each); sd: the
+    per-seed standard deviation (groups=2: the root mean square of the two). With the
+    noncentral t: P(T' > t_{(1+c)/2}), T' ~ t(df, effect / se), df = n - 1 or 2n - 2,
+    se = sd / sqrt(n) or sd sqrt(2 / n). This is the one-sided power of the two-sided
+    test (the far tail, which would say the opposite, is left out).
+    """
+    confidence = _check_confidence(confidence)
+    if groups not in (1, 2):
+        raise QdError(f"t_power: groups must be 1 or 2, got {groups}")
+    if n < 2 or not sd > 0:
+        return math.nan
+    df = n - 1 if groups == 1 else 2 * n - 2
+    se = sd / math.sqrt(n) if groups == 1 else sd * math.sqrt(2.0 / n)
+    crit = sps.t.ppf(0.5 + confidence / 2, df)
+    return float(sps.nct.sf(crit, df, abs(effect) / se))
+
+
+def seeds_needed(
+    effect: float,
+    sd: float,
+    *,
+    groups: int = 1,
+    confidence: float = 0.95,
+    power: float = 0.8,
+    max_n: int = 10_000,
+) -> int | None:
+    """The fewest seeds (per run) whose t interval excludes 0 with chance `power`.
+
+    effect, sd, groups as in `t_power`. Known values (two-sided 5%, power 0.8): effect /
+    sd = 1 needs 10 seeds for one run (paired) and 17 per run for two runs; 0.5 needs 34
+    and 64. Returns None when no n up to max_n is enough (or effect is 0 or NaN), and 2
+    when even 2 seeds are enough (a t interval needs 2).
+    """
+    if not (math.isfinite(effect) and math.isfinite(sd)) or effect == 0:
+        return None
+    if sd == 0:
+        return 2
+
+    def short(n: int) -> bool:
+        return t_power(effect, sd, n, groups=groups, confidence=confidence) < power
+
+    if not short(2):
+        return 2
+    if short(max_n):
+        return None
+    lo, hi = 2, max_n  # power grows with n: bisect for the first n that is enough
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (mid, hi) if short(mid) else (lo, mid)
+    return hi
+
+
 def aggregate_curve(
     seed: np.ndarray,
     step_end: np.ndarray,
@@ -485,7 +536,7 @@ def aggregate_curve(
     grid: np.ndarray,
     *,
     confidence: float = 0.95,
-    method: str = "bootstrap",
+    method: str = "t",
     n_boot: int = 2000,
     rng: np.random.Generator | None = None,
 ) -> dict[str, np.ndarray]:
@@ -493,10 +544,12 @@ def aggregate_curve(
 
     seed, step_end, values: (rows,) columns; grid: (points,) right edges (`common_grid`).
     Returns a dict of (points,) arrays, ready for `pandas.DataFrame` and the figures:
-    step (= grid), mean, lo, hi (`mean_ci`), min, max (`min_max`), seeds (how many
-    seeds have an episode in the bin).
+    step (= grid), mean, lo, hi (`mean_ci`), min, max (`min_max`: of the per-seed bin
+    means), min_episode, max_episode (`bin_extremes`: of single episodes, all seeds),
+    seeds (how many seeds have an episode in the bin).
     """
     _, matrix = seed_matrix(seed, step_end, values, grid)
+    lo_ep, hi_ep = bin_extremes(step_end, values, grid)
     mean, lo, hi = mean_ci(matrix, confidence=confidence, method=method, n_boot=n_boot, rng=rng)
     mn, mx = min_max(matrix)
     return {
@@ -506,5 +559,7 @@ def aggregate_curve(
         "hi": hi,
         "min": mn,
         "max": mx,
+        "min_episode": lo_ep,
+        "max_episode": hi_ep,
         "seeds": np.sum(~np.isnan(matrix), axis=0),
     }

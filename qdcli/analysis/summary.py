@@ -2,12 +2,15 @@
 
 The seed is the unit: a seed's final evaluation score is the mean over the episodes of
 its last evaluation (its highest eval_index; for an evaluate run, all its episodes).
-Across seeds: mean with a 95% CI, IQM with a bootstrap CI, the best seed. Obey rates
+Across seeds: mean with a 95% CI (Student's t by default: a percentile bootstrap over a
+handful of seeds is too narrow), IQM with a bootstrap CI, the best seed. Obey rates
 are each seed's mean over its training episodes in the last 10% of its training steps,
 then averaged over seeds. A pretrain run gives one row per module (phase): its
 evaluations are on that module's own map.
 
-Ranking: among the rows evaluated on the same map(s), each row's `p_beats_others` is
+Ranking: among the rows evaluated on the same map(s), each pair's P(X > Y) comes with
+Newcombe's score interval (it does not collapse to 1.00 [1.00, 1.00] at 4 seeds), each
+row's `p_beats_others` is
 its mean probability of improvement over every other such row (P(X > Y) where it is X,
 1 - P(X > Y) where it is Y), and `rank` orders rows by it (1 = best; equal values share
 the better rank). Each row also names its `agent`: the arbitrator of its run's config
@@ -37,6 +40,7 @@ from qdcli.errors import QdError
 from qdcli.run.logs import EPISODES, EVALS, read_run
 
 FORMATS = ("table", "csv", "markdown")
+POI_CI = "Newcombe score interval"  # pairs' P(X > Y) intervals: stats.newcombe_interval
 LAST_FRACTION = 0.10  # obey rates: the last 10% of each seed's training steps
 OBEY = tuple(f"obey_{m}" for m in MODULE_NAMES)
 _EVAL_COLUMNS = ["seed", "phase", "map", "eval_index", "score"]
@@ -87,6 +91,7 @@ def _row(run, phase, evals, episodes, ci, n_boot, seed) -> dict:
         "final_mean": float(mean[0]),
         "final_lo": float(lo[0]),
         "final_hi": float(hi[0]),
+        "final_ci": ci,  # how final_lo/hi were made: "t" or "bootstrap"
         "iqm": q,
         "iqm_lo": qlo,
         "iqm_hi": qhi,
@@ -101,14 +106,14 @@ def _row(run, phase, evals, episodes, ci, n_boot, seed) -> dict:
 
 
 def summarize(
-    run_dirs: Sequence[Path], *, ci: str = "bootstrap", n_boot: int = 2000, seed: int = 0
+    run_dirs: Sequence[Path], *, ci: str = "t", n_boot: int = 2000, seed: int = 0
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(rows, pairs) for the given runs.
 
     rows: one per run (one per module for a pretrain run) with seeds, steps (per seed),
     final_mean/lo/hi, iqm/lo/hi, max, best_seed, obey_<module>, episodes.
     pairs: for every two rows evaluated on the same map(s), the probability that the
-    first row's method beats the second's on final scores, with its bootstrap CI
+    first row's method beats the second's on final scores, with its Newcombe interval
     (columns x, y, poi, lo, hi). Empty with fewer than two such rows.
     """
     if not run_dirs:
@@ -135,9 +140,7 @@ def summarize(
     for a, b in itertools.combinations(rows, 2):
         if a["eval_map"] != b["eval_map"]:
             continue
-        p, lo, hi = stats.probability_of_improvement_ci(
-            a["_scores"], b["_scores"], n_boot=n_boot, rng=np.random.default_rng(seed)
-        )
+        p, lo, hi = stats.probability_of_improvement_ci(a["_scores"], b["_scores"])
         pairs.append({"x": _label(a), "y": _label(b), "poi": p, "lo": lo, "hi": hi})
     table = pd.DataFrame([{k: v for k, v in r.items() if k != "_scores"} for r in rows])
     pairs = pd.DataFrame(pairs, columns=["x", "y", "poi", "lo", "hi"])
@@ -208,7 +211,7 @@ def display_rows(rows: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
 
 
 def display_pairs(pairs: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
-    header = ["X", "Y", "P(X > Y) [95% CI]"]
+    header = ["X", "Y", f"P(X > Y) [95% CI, {POI_CI}]"]
     cells = [[p["x"], p["y"], _ci(p["poi"], p["lo"], p["hi"], 2)] for _, p in pairs.iterrows()]
     return header, cells
 
@@ -223,7 +226,7 @@ def render_tables(rows: pd.DataFrame, pairs: pd.DataFrame) -> list[Table]:
     header, cells = display_rows(rows)
     out = []
     for title, columns in (
-        ("qd summary: final evaluation (seed = unit)", _SCORE_COLUMNS),
+        (f"qd summary: final evaluation (seed = unit; mean CI: {_ci_words(rows)})", _SCORE_COLUMNS),
         ("obey rates late in training (last 10% of steps), training episodes", _BEHAVIOUR_COLUMNS),
     ):
         t = Table(title=title)
@@ -235,13 +238,19 @@ def render_tables(rows: pd.DataFrame, pairs: pd.DataFrame) -> list[Table]:
         out.append(t)
     if len(pairs):
         header, cells = display_pairs(pairs)
-        p = Table(title="Probability of improvement on final evaluation scores")
+        p = Table(title=f"Probability of improvement on final evaluation scores ({POI_CI})")
         for h in header:
             p.add_column(h)
         for c in cells:
             p.add_row(*map(Text, c))
         out.append(p)
     return out
+
+
+def _ci_words(rows: pd.DataFrame) -> str:
+    methods = sorted(set(rows["final_ci"])) if "final_ci" in rows else []
+    words = {"t": "Student t", "bootstrap": "percentile bootstrap"}
+    return ", ".join(words.get(m, m) for m in methods) or "-"
 
 
 def render_csv(rows: pd.DataFrame, pairs: pd.DataFrame) -> str:
