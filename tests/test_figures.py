@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -160,6 +161,36 @@ def test_training_curve_numbers_and_artists(tmp_path):
     np.testing.assert_allclose(ys[2], 300.0)
 
 
+def test_minmax_figure_draws_single_episodes_by_default_seed_means_as_an_option(tmp_path):
+    # Seed s's episodes alternate 0 and 100 * (s + 1), 4 to a bin of 400 steps (5 points):
+    # each bin's per-seed means are 50, 100,
+    # 150 (seed min/max 50 and 150) while its lowest and highest episodes are 0 and 300.
+    def alternate(s, _m, end):
+        return (end // 100 % 2) * 100.0 * (s + 1)
+
+    seeds = {s: (episode_rows("tr", "train", s, score=alternate),
+                 eval_rows("tr", "train", s, [0.0, 1.0])) for s in range(3)}  # fmt: skip
+    run = run_data.load_run(write_run(tmp_path, "tr", "train", seeds))
+    episodes = run_data.read_episodes(run)
+
+    def spread_lines(**kw):
+        drawn = by_stem(curve_figures.training_figures(run, episodes, opts(points=5, **kw)))
+        ax = drawn["tr-training-minmax"].figure.axes[0]
+        lines = ax.get_lines()
+        return lines[1].get_ydata(), lines[2].get_ydata(), lines[1].get_label(), ax.get_title()
+
+    lo, hi, label, title = spread_lines()
+    np.testing.assert_allclose(lo, 0.0)
+    np.testing.assert_allclose(hi, 300.0)
+    assert label == "lowest / highest episode across 3 seeds" and "lowest / highest" in title
+    lo, hi, label, _ = spread_lines(spread="seed")
+    np.testing.assert_allclose(lo, 50.0)
+    np.testing.assert_allclose(hi, 150.0)
+    assert label == "min / max of the 3 seeds' means"
+    with pytest.raises(QdError, match="--spread"):
+        opts(spread="run")
+
+
 def test_bootstrap_curve_is_reproducible_and_brackets_the_mean(tmp_path):
     run = run_data.load_run(train_run(tmp_path))
     a = curve_figures.curve_frame(run_data.read_episodes(run), opts(ci="bootstrap", seed=3))
@@ -231,10 +262,63 @@ def test_validation_offset_and_pretrained_line(tmp_path):
     assert list(ref_line.get_ydata()) == [60.0, 60.0]
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
     assert any(lb.startswith("pretrained only") for lb in labels) and len(labels) == 3
-    assert ax.get_xlabel() == "learning steps (finetuning shifted by its pretraining)"
+    assert ax.get_xlabel() == (
+        "learning steps (finetune curves shifted by their modules' pretraining steps: 5,000)"
+    )
+    # 2000 steps of train, then a gap of 3000 in 7000: under half the axis, one panel.
+    assert len(d["validation"].figure.axes) == 1
     max_ax = d["validation-max"].figure.axes[0]
     tr_max = next(ln for ln in max_ax.get_lines() if ln.get_label().startswith("train"))
     assert tr_max.get_ydata()[-1] == pytest.approx(300.0)
+
+
+def test_a_shift_that_empties_most_of_the_axis_breaks_it_into_two_panels(tmp_path):
+    # train: steps 0-2000; the finetune run shifted by 5 x 3000 = 15000: 15000-17000. The
+    # gap (13000 of 17000) is most of the axis, so two panels share the y axis.
+    pretrain_run(tmp_path, "pre")
+    cfg = config_to_dict(override(load_config(REPO / "experiments" / "thesis.toml"),
+                                  {"methods.pretrain.steps": 3000}))  # fmt: skip
+    pre = tmp_path / "pre" / "run.toml"
+    pre.write_text(tomli_w.dumps({**tomllib.loads(pre.read_text()), "config": cfg}))
+    train_run(tmp_path, "train")
+    train_run(tmp_path, "ft", "finetune", final=(10, 20, 30), meta={"from": "pre"})
+    drawn, _ = curve_figures.figures_for_runs([tmp_path / "train", tmp_path / "ft"], opts())
+    for stem in ("validation", "validation-max"):
+        fig = by_stem(drawn)[stem].figure
+        left, right = fig.axes
+        assert left.get_xlim()[1] < 3000 and right.get_xlim()[0] > 14000
+        assert left.get_shared_y_axes().joined(left, right)
+        assert "axis broken" in fig.get_supxlabel() and "15,000" in fig.get_supxlabel()
+        assert right.get_legend() is None and left.get_legend() is not None
+    assert by_stem(drawn)["validation-max"].figure.axes[0].get_ylabel() == (
+        "best evaluation episode's score"
+    )
+
+
+def test_each_arbitrator_has_one_colour_and_finetuned_runs_are_dashed(tmp_path):
+    pretrain_run(tmp_path, "pre")
+    names = []
+    for arb in ("q_decomposition", "top_q"):
+        cfg = config_to_dict(override(load_config(REPO / "experiments" / "thesis.toml"),
+                                      {"methods.pretrain.steps": PRETRAIN_STEPS,
+                                       "agent.arbitrator": arb}))  # fmt: skip
+        for method in ("train", "finetune"):
+            name = f"{method}-{arb}"
+            seeds = {s: (episode_rows(name, method, s), eval_rows(name, method, s, [0.0, 1.0]))
+                     for s in range(2)}  # fmt: skip
+            meta = {"from": "pre"} if method == "finetune" else None
+            write_run(tmp_path, name, method, seeds, meta=meta, config=cfg)
+            names.append(name)
+    drawn, _ = curve_figures.figures_for_runs([tmp_path / n for n in names], opts())
+    for stem in ("validation", "validation-max"):
+        ax = by_stem(drawn)[stem].figure.axes[0]
+        lines = {ln.get_label().split(" ")[0].rstrip(","): ln for ln in ax.get_lines()}
+        colour = {n: mcolors.to_hex(lines[n].get_color()) for n in names}
+        assert colour["train-q_decomposition"] == colour["finetune-q_decomposition"]
+        assert colour["train-top_q"] == colour["finetune-top_q"]
+        assert colour["train-q_decomposition"] != colour["train-top_q"]
+        assert lines["train-top_q"].get_linestyle() == "-"
+        assert lines["finetune-top_q"].get_linestyle() == "--"
 
 
 def test_curves_on_the_same_scores_stay_apart_by_their_markers(tmp_path):

@@ -10,7 +10,8 @@ touching the disk; `write_drawn` saves the images plus `<stem>.parquet`/`<stem>.
 Which figures a run gives (method from its run.toml):
     pretrain             <run>-pretrain: one panel per module, its score on its own map
     train, finetune      <run>-training (mean, 95% CI; Figs 7, 11), <run>-training-minmax
-                         (mean with min/max across seeds; Figs 8, 12)
+                         (mean with the lowest and highest episode across seeds, or
+                         the min/max of the seeds' means; Figs 8, 12)
     rotate, finetune_rotate
                          <run>-rotation: one panel per task map (Figs 9, 13), and
                          <run>-training(-minmax) on the full-task map (Figs 10, 14)
@@ -35,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from matplotlib.figure import Figure
 
 from qdcli.analysis import plots, stats, weight_figures
 from qdcli.analysis.drawn import Drawn, PlotResult, write_drawn
@@ -53,7 +55,7 @@ from qdcli.errors import QdError
 
 STEP_LABEL = "learning steps"
 
-CURVE_COLUMNS = ("step", "mean", "lo", "hi", "min", "max", "seeds")
+CURVE_COLUMNS = ("step", "mean", "lo", "hi", "min", "max", "min_episode", "max_episode", "seeds")
 
 # Validation curves have few points and often lie on each other (e.g. two agents at 0):
 # each gets its own marker as well as its colour.
@@ -62,8 +64,16 @@ CURVE_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*", "<", ">")
 LEGEND_INSIDE = 5  # a comparison figure's legend entries drawn inside its axes
 
 MAXIMA = ("episode", "seed")  # Options.maximum
+SPREADS = ("episode", "seed")  # Options.spread
+_SPREAD_COLUMNS = {"episode": ("min_episode", "max_episode"), "seed": ("min", "max")}
+_SPREAD_TITLES = {"episode": "lowest / highest episode", "seed": "min / max of seed means"}
+_SPREAD_WORDS = {
+    "episode": "lowest / highest episode across {n} seeds",
+    "seed": "min / max of the {n} seeds' means",
+}
 _MAX_COLUMN = {"episode": "max_episode", "seed": "max"}
 _MAX_WORDS = {"episode": "best episode across seeds", "seed": "best seed's mean"}
+_MAX_YLABEL = {"episode": "best evaluation episode's score", "seed": "best seed's mean score"}
 
 
 @dataclass(frozen=True)
@@ -71,7 +81,9 @@ class Options:
     """How curves are aggregated; the same options give the same numbers."""
 
     points: int = 100  # points of the common step grid of a training curve
-    ci: str = "bootstrap"  # "bootstrap" (percentile, over seeds) or "t"
+    # "t" (Student's t across seeds) or "bootstrap" (percentile, over seeds: too narrow
+    # for a handful of seeds, stats module docstring)
+    ci: str = "t"
     seed: int = 0  # random state of the bootstrap (a fresh generator per curve)
     n_boot: int = 2000
     confidence: float = 0.95
@@ -79,12 +91,18 @@ class Options:
     # evaluation (the thesis's: more episodes, a higher maximum); "seed" = the best
     # seed's mean score.
     maximum: str = "episode"
+    # Figures 8/10/12/14's min/max lines: "episode" = the lowest and highest single
+    # episode in each step bin across all seeds (the thesis's "highest and lowest scores
+    # obtained each episode across runs"); "seed" = the min/max of the seeds' bin means.
+    spread: str = "episode"
 
     def __post_init__(self) -> None:
         if self.points < 1:
             raise QdError(f"--points: must be >= 1, got {self.points}")
         if self.maximum not in MAXIMA:
             raise QdError(f"--max: expected one of {', '.join(MAXIMA)}, got {self.maximum!r}")
+        if self.spread not in SPREADS:
+            raise QdError(f"--spread: expected one of {', '.join(SPREADS)}, got {self.spread!r}")
         if self.ci not in stats.METHODS:
             raise QdError(f"--ci: expected one of {', '.join(stats.METHODS)}, got {self.ci!r}")
 
@@ -218,7 +236,7 @@ def _seeds(frame: pd.DataFrame) -> int:
 
 
 def _training_pair(run: Run, frame: pd.DataFrame, map_name: str, options: Options) -> list[Drawn]:
-    """Figures 7/11 (mean + CI band) and 8/10/12/14 (mean + min/max) of one curve."""
+    """Figures 7/11 (mean + CI band) and 8/10/12/14 (mean + min/max, `Options.spread`)."""
     n = _seeds(frame)
     x = frame["step"].to_numpy()
     title = f"{run.name} ({run.method})\ntraining score on {map_name}"
@@ -233,18 +251,20 @@ def _training_pair(run: Run, frame: pd.DataFrame, map_name: str, options: Option
         xlabel=STEP_LABEL,
         ylabel="episode score",
     )
+    lo_col, hi_col = _SPREAD_COLUMNS[options.spread]
+    words = _SPREAD_WORDS[options.spread].format(n=n)
     spread = plots.curve(
         plots.new_axes(),
         x,
         frame["mean"].to_numpy(),
         label=f"mean ({n} seeds)",
-        minmax=(frame["min"].to_numpy(), frame["max"].to_numpy()),
-        title=f"{title}: mean and min/max across seeds",
+        minmax=(frame[lo_col].to_numpy(), frame[hi_col].to_numpy()),
+        title=f"{title}: mean and {_SPREAD_TITLES[options.spread]}",
         xlabel=STEP_LABEL,
         ylabel="episode score",
     )
     # plots.curve names the min/max pair after the mean's label; say what they are.
-    spread.get_lines()[1].set_label(f"min / max across {n} seeds")
+    spread.get_lines()[1].set_label(words)
     spread.legend(loc="best", frameon=False, fontsize=plots.LEGEND_SIZE)
     data = _ident(run, frame, map=map_name)
     return [
@@ -339,6 +359,83 @@ def _check_comparable(runs: Sequence[Run], evals: dict[str, pd.DataFrame]) -> st
     return ", ".join(first_maps or ())
 
 
+def _curve_styles(curves: Sequence[Run]) -> tuple[list[dict], int]:
+    """Colour, marker and line style of each validation curve, and the colours used.
+
+    One arbitrator (the thesis's grids): a colour and a marker per curve. Several (e.g.
+    experiments/arbitrators.toml): a colour per arbitrator, the line style and marker by
+    where it started (solid, circles: from scratch; dashed, squares: finetuned from the
+    pretrained modules), so each arbitrator reads as one colour."""
+    agents = [r.config.agent.arbitrator if r.config is not None else "" for r in curves]
+    kinds = list(dict.fromkeys(agents))
+    if len(kinds) < 2:
+        styles = [
+            {"color": f"C{i % 10}", "marker": CURVE_MARKERS[i % len(CURVE_MARKERS)], "ls": "-"}
+            for i in range(len(curves))
+        ]
+        return styles, len(curves)
+    styles = []
+    for run, agent in zip(curves, agents, strict=True):
+        tuned = run.method in FINETUNE_METHODS
+        styles.append(
+            {"color": f"C{kinds.index(agent) % 10}", "marker": "s" if tuned else "o",
+             "ls": "--" if tuned else "-"}
+        )  # fmt: skip
+    return styles, len(kinds)
+
+
+# Figure 15's finetune curves start after their pretraining; when that leaves more than this
+# share of the x axis empty between the from-scratch and the shifted curves, the axis is
+# broken into two panels (medium grid: 3e5 steps of training, then 1.5e6 of pretraining).
+EMPTY_AXIS = 0.5
+
+
+def _axis_segments(frames: Sequence[pd.DataFrame]) -> list[tuple[float, float]] | None:
+    """Two x ranges (unshifted curves, shifted curves) when the gap between them is more
+    than EMPTY_AXIS of the whole axis, else None (one panel)."""
+    plain = [f["step"] for f in frames if (f["offset"] == 0).all()]
+    moved = [f["step"] for f in frames if (f["offset"] > 0).any()]
+    if not plain or not moved:
+        return None
+    a0, a1 = min(x.min() for x in plain), max(x.max() for x in plain)
+    b0, b1 = min(x.min() for x in moved), max(x.max() for x in moved)
+    span = max(a1, b1) - min(a0, b0)
+    if b0 <= a1 or span <= 0 or (b0 - a1) / span <= EMPTY_AXIS:
+        return None
+    return [(a0, a1), (b0, b1)]
+
+
+def _comparison_axes(segments: list[tuple[float, float]] | None) -> list:
+    """One axes, or two side by side sharing y with a broken x axis between them."""
+    if segments is None:
+        return [plots.new_axes((8.0, 5.0))]
+    widths = [max(hi - lo, 1.0) for lo, hi in segments]
+    ratios = [max(w / sum(widths), 0.3) for w in widths]  # a short segment stays readable
+    fig = Figure(figsize=(9.0, 5.0), layout="constrained")
+    axes = list(fig.subplots(1, 2, sharey=True, gridspec_kw={"width_ratios": ratios}))
+    for ax, (lo, hi), w in zip(axes, segments, widths, strict=True):
+        pad = 0.05 * w
+        ax.set_xlim(lo - pad, hi + pad)
+    axes[0].spines["right"].set_visible(False)
+    axes[1].spines["left"].set_visible(False)
+    axes[1].tick_params(left=False, labelleft=False)
+    # The usual "//" marks where the axis is cut.
+    marks = {"marker": [(-1, -1.5), (1, 1.5)], "markersize": 10, "linestyle": "none",
+             "color": "k", "mec": "k", "mew": 1, "clip_on": False}  # fmt: skip
+    axes[0].plot([1, 1], [0, 1], transform=axes[0].transAxes, **marks)
+    axes[1].plot([0, 0], [0, 1], transform=axes[1].transAxes, **marks)
+    return axes
+
+
+def _shift_words(frames: Sequence[pd.DataFrame]) -> str:
+    """Figure 15's x label addition: which shift (docs/choices.md, "Figure 15's shift")."""
+    offsets = sorted({float(f["offset"].iloc[0]) for f in frames if len(f)} - {0.0})
+    if not offsets:
+        return ""
+    steps = ", ".join(f"{o:,.0f}" for o in offsets)
+    return f" (finetune curves shifted by their modules' pretraining steps: {steps})"
+
+
 def validation_figures(
     runs: Sequence[Run], evals: dict[str, pd.DataFrame], options: Options
 ) -> tuple[list[Drawn], list[str]]:
@@ -346,6 +443,9 @@ def validation_figures(
 
     runs: train/rotate/finetune/finetune_rotate runs (curves) and evaluate runs
     (horizontal reference lines); evals: run name -> its evaluation rows.
+    Finetune curves are shifted right by all their modules' pretraining steps (steps x
+    modules: the learning the agent had before, thesis Figure 15); when that leaves most
+    of the axis empty the figures get two panels (`_axis_segments`).
     Returns ([validation, validation-max] or [] when there is no curve, notes).
     """
     map_name = _check_comparable(runs, evals)
@@ -355,47 +455,70 @@ def validation_figures(
     notes: list[str] = []
     if not curves:
         return [], [f"{r.name}: an evaluate run is drawn only as a reference line" for r in refs]
-    mean_ax, max_ax = plots.new_axes((8.0, 5.0)), plots.new_axes((8.0, 5.0))
-    frames, maxes, shifted = [], {}, False
-    for i, run in enumerate(curves):
+    styles, colours_used = _curve_styles(curves)
+    curve_frames = []
+    for run in curves:
         offset = 0
         if run.method in FINETUNE_METHODS:
             offset, note = pretrain_offset(run)
             notes += [note] if note else []
-            shifted = shifted or offset > 0
-        frame = eval_curve_frame(evals[run.name], options, offset)
+        curve_frames.append(eval_curve_frame(evals[run.name], options, offset))
+    segments = _axis_segments(curve_frames)
+    mean_axes, max_axes = _comparison_axes(segments), _comparison_axes(segments)
+    frames, maxes, max_styles = [], {}, {}
+    for run, frame, style in zip(curves, curve_frames, styles, strict=True):
         label = _curve_label(run)
-        plots.curve(
-            mean_ax,
-            frame["step"].to_numpy(),
-            frame["mean"].to_numpy(),
-            frame["lo"].to_numpy(),
-            frame["hi"].to_numpy(),
-            label=f"{label}, {_seeds(frame)} seeds",
-            color=f"C{i % 10}",
-            marker=CURVE_MARKERS[i % len(CURVE_MARKERS)],
-        )
+        for ax in mean_axes:  # every curve on every panel; each panel's limits pick
+            plots.curve(
+                ax,
+                frame["step"].to_numpy(),
+                frame["mean"].to_numpy(),
+                frame["lo"].to_numpy(),
+                frame["hi"].to_numpy(),
+                label=f"{label}, {_seeds(frame)} seeds",
+                color=style["color"],
+                marker=style["marker"],
+                linestyle=style["ls"],
+            )
         maxes[label] = (frame["step"].to_numpy(), frame[_MAX_COLUMN[options.maximum]].to_numpy())
+        max_styles[label] = style
         frames.append(_ident(run, frame, map=map_name, kind="curve"))
-    plots.max_lines(max_ax, maxes, title=None)
+    for ax in max_axes:
+        plots.max_lines(ax, maxes, title=None, styles=max_styles)
     max_words = _MAX_WORDS[options.maximum]
-    for name, color, level, frame in _references(refs, evals, options, map_name, len(curves)):
-        _reference_band(mean_ax, name, color, level, options)
-        plots.hline_band(
-            max_ax, level[_MAX_COLUMN[options.maximum]], label=f"{name} ({max_words})", color=color
-        )
+    for name, color, level, frame in _references(refs, evals, options, map_name, colours_used):
+        for ax in mean_axes:
+            _reference_band(ax, name, color, level, options)
+        for ax in max_axes:
+            plots.hline_band(
+                ax, level[_MAX_COLUMN[options.maximum]], label=f"{name} ({max_words})", color=color
+            )
         frames.append(frame)
     data = pd.concat(frames, ignore_index=True)
-    xlabel = STEP_LABEL + (" (finetuning shifted by its pretraining)" if shifted else "")
-    for ax, what in ((mean_ax, f"mean, {options.band} across seeds"), (max_ax, max_words)):
-        ax.set_title(f"Evaluation score on {map_name} ({what})", fontsize=plots.TITLE_SIZE)
-        ax.set_xlabel(xlabel, fontsize=10)
-        ax.set_ylabel("mean evaluation score", fontsize=plots.LABEL_SIZE)
+    xlabel = STEP_LABEL + _shift_words(curve_frames)
+    for axes, what, ylabel in (
+        (mean_axes, f"mean, {options.band} across seeds", "mean evaluation score"),
+        (max_axes, max_words, _MAX_YLABEL[options.maximum]),
+    ):
+        title = f"Evaluation score on {map_name} ({what})"
+        for ax in axes:
+            ax.set_xlabel("")
+            ax.set_ylabel("")
+            ax.set_title("")
+        if len(axes) == 1:
+            axes[0].set_title(title, fontsize=plots.TITLE_SIZE)
+            axes[0].set_xlabel(xlabel, fontsize=10)
+        else:  # one title and x label for the two panels of a broken axis
+            axes[0].figure.suptitle(title, fontsize=plots.TITLE_SIZE)
+            axes[0].figure.supxlabel(xlabel + ", axis broken", fontsize=10)
+            if axes[1].get_legend() is not None:
+                axes[1].get_legend().remove()
+        axes[0].set_ylabel(ylabel, fontsize=plots.LABEL_SIZE)
         # Legends were built before the reference lines were added: rebuild once.
-        _comparison_legend(ax, len(curves) + len(refs))
+        _comparison_legend(axes[0], len(curves) + len(refs))
     return [
-        Drawn("validation", mean_ax.figure, data),
-        Drawn("validation-max", max_ax.figure, data),
+        Drawn("validation", mean_axes[0].figure, data),
+        Drawn("validation-max", max_axes[0].figure, data),
     ], notes
 
 

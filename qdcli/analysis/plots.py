@@ -80,6 +80,7 @@ def curve(
     label: str,
     color: str | None = None,
     marker: str | None = None,
+    linestyle: str = "-",
     minmax: tuple[np.ndarray, np.ndarray] | None = None,
     x_offset: float = 0.0,
     title: str | None = None,
@@ -90,15 +91,16 @@ def curve(
 
     x: (points,) training steps; mean, lo, hi: (points,) from `stats.mean_ci` (lo/hi may
     be None for a bare line). marker: a matplotlib marker at every point (None: none),
-    so curves on the same values stay apart. minmax: optional (min, max) across seeds,
-    each (points,), drawn as thin dashed lines in the same colour (Figure 10). x_offset
+    so curves on the same values stay apart; linestyle: the mean line's. minmax: optional
+    (min, max) across seeds, each (points,), drawn as thin dashed lines in the same colour
+    (Figure 10). x_offset
     shifts the curve right, e.g. by the pretraining steps for finetuning methods (Figure 15).
     Draws 1 line (+2 for minmax) and 1 PolyCollection for the band. Returns ax.
     """
     ax = new_axes() if ax is None else ax
     x = _vector("x", x) + x_offset
     mean = _vector("mean", mean, x.size)
-    (line,) = ax.plot(x, mean, lw=2.0, color=color, marker=marker, ms=6, label=label)
+    (line,) = ax.plot(x, mean, lw=2.0, color=color, marker=marker, ms=6, ls=linestyle, label=label)
     color = line.get_color()
     if lo is not None and hi is not None:
         lo, hi = _vector("lo", lo, x.size), _vector("hi", hi, x.size)
@@ -151,11 +153,14 @@ def max_lines(
     reference: float | None = None,
     reference_label: str = "pretrained only",
     title: str | None = "Maximum validation score across seeds",
+    styles: Mapping[str, Mapping] | None = None,
 ) -> Axes:
     """Best seed's validation score over training, one line per method (Figure 16).
 
     curves: method -> (x (points,), max (points,)), the max from `stats.min_max`.
     offsets: method -> steps to shift it right (finetuning after pretraining).
+    styles: method -> matplotlib line keywords (color, marker, ls), so that a method
+    looks the same here as in Figure 15; default: the next colour, marker "o".
     reference: the pretrained-only agent's max, drawn as a horizontal line.
     Draws one marked line per method (+1 reference line). Returns ax.
     """
@@ -163,7 +168,8 @@ def max_lines(
     offsets = offsets or {}
     for name, (x, mx) in curves.items():
         x = _vector("x", x) + offsets.get(name, 0.0)
-        ax.plot(x, _vector("max", mx, x.size), lw=1.8, marker="o", ms=3, label=name)
+        style = {"marker": "o", **(styles or {}).get(name, {})}
+        ax.plot(x, _vector("max", mx, x.size), lw=1.8, ms=3, label=name, **style)
     if reference is not None:
         hline_band(ax, reference, label=reference_label)
     _label_axes(ax, title=title, xlabel=None, ylabel="max score", steps=True)

@@ -26,8 +26,11 @@ def plot(
         int, typer.Option("--points", help="Points of a training curve's common step grid.")
     ] = 100,
     ci: Annotated[
-        str, typer.Option("--ci", help="Confidence interval across seeds: bootstrap or t.")
-    ] = "bootstrap",
+        str,
+        typer.Option(
+            "--ci", help="Confidence interval across seeds: t (Student) or bootstrap (percentile)."
+        ),
+    ] = "t",
     seed: Annotated[int, typer.Option("--seed", help="Random state of the bootstrap.")] = 0,
     maximum: Annotated[
         str,
@@ -35,6 +38,14 @@ def plot(
             "--max",
             help="Figure 16's maximum: episode (the best episode across seeds, the "
             "thesis's) or seed (the best seed's mean).",
+        ),
+    ] = "episode",
+    spread: Annotated[
+        str,
+        typer.Option(
+            "--spread",
+            help="Figures 8/10/12/14's min/max lines: episode (the lowest and highest "
+            "episode across seeds, the thesis's) or seed (the min/max of the seeds' means).",
         ),
     ] = "episode",
     weights: Annotated[
@@ -67,7 +78,9 @@ def plot(
             weight_figures.plot_weights(weights, out, fmts, module=module, config=config)
         )
     if runs or weights is None:
-        options = curve_figures.Options(points=points, ci=ci, seed=seed, maximum=maximum)
+        options = curve_figures.Options(
+            points=points, ci=ci, seed=seed, maximum=maximum, spread=spread
+        )
         results.append(curve_figures.plot_runs(runs or [], out, fmts, options))
     for res in results:
         for note in res.notes:
@@ -84,8 +97,11 @@ def summary(
         str, typer.Option("--format", help="table (rich), csv or markdown (to stdout).")
     ] = "table",
     ci: Annotated[
-        str, typer.Option("--ci", help="CI of the final mean across seeds: bootstrap or t.")
-    ] = "bootstrap",
+        str,
+        typer.Option(
+            "--ci", help="CI of the final mean across seeds: t (Student) or bootstrap (percentile)."
+        ),
+    ] = "t",
     seed: Annotated[int, typer.Option("--seed", help="Random state of the bootstrap.")] = 0,
 ) -> None:
     """Final evaluation per run (mean, IQM, CIs), and P(improvement) between runs.
