@@ -15,6 +15,7 @@ from qdcli import __version__
 from qdcli.cli.baseline import register as register_baseline
 from qdcli.cli.config import config_app
 from qdcli.cli.experiment import register as register_experiment
+from qdcli.cli.findings import register as register_findings
 from qdcli.cli.init import register as register_init
 from qdcli.cli.maps import maps_app
 from qdcli.cli.plot import register as register_plot
@@ -71,6 +72,7 @@ app.add_typer(config_app, name="config")
 register_training(app)
 register_baseline(app)
 register_plot(app)
+register_findings(app)
 register_video(app)
 
 register_experiment(app)  # `experiment` group and `bench`

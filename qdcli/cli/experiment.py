@@ -81,7 +81,11 @@ def run(
     file: FileArg,
     episodes: GridEpisodesOpt = None,
     plot: Annotated[
-        bool, typer.Option("--plot/--no-plot", help="qd plot and qd summary at the end.")
+        bool,
+        typer.Option(
+            "--plot/--no-plot",
+            help="qd plot, qd summary and (if its runs test any) qd findings at the end.",
+        ),
     ] = True,
     *,
     opts: Options,
@@ -124,10 +128,12 @@ def run(
         try:
             _plot_and_summarize(grid)
         except QdError as err:
-            raise QdError(f"every run is complete, but qd plot/summary failed: {err}") from None
+            raise QdError(
+                f"every run is complete, but qd plot/summary/findings failed: {err}"
+            ) from None
         except Exception as err:  # the runs are safe; say so in one line
             raise QdError(
-                "every run is complete, but qd plot/summary failed: "
+                "every run is complete, but qd plot/summary/findings failed: "
                 f"{type(err).__name__}: {err}".splitlines()[0]
             ) from None
 
@@ -149,6 +155,20 @@ def _plot_and_summarize(grid: Grid) -> None:
     for table in sm.render_tables(rows, pairs):
         console.print(table)
     typer.echo(f"summary in {grid.root / 'summary.csv'} and summary.md")
+    _findings(dirs, grid.root / "findings")
+
+
+def _findings(dirs: list[Path], out: Path) -> None:
+    """The thesis's findings, for a grid whose runs test at least one of them."""
+    from qdcli.analysis import findings as fd
+
+    data = fd.collect(dirs, str(out.parent))
+    found, notes = fd.compute(data)
+    if not fd.declares_findings(found):
+        return
+    fd.write_report(found, data, notes, out, with_data=True)
+    typer.echo(fd.render_text(found, notes), nl=False)
+    typer.echo(f"findings in {out / 'findings.md'} and findings.csv")
 
 
 @experiment_app.command("status")
