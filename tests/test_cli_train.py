@@ -273,12 +273,18 @@ def test_evaluate_defaults_to_the_newest_pretrain_run_and_setups_that_fail_leave
     # The design card's `qd evaluate --map validation`: no --weights needed.
     code, out = qd("evaluate", "--map", "validation", "--config", "quick", "--episodes", "2")
     assert code == 2 and "results holds no complete pretrain run" in out  # (cwd has none)
+    # A pretrain run of one module is not the pretrained-only agent: the line says so.
     code, out = qd(
         "evaluate", "--map", "validation", "--config", "quick", "--episodes", "2",
         "--results", res, "--name", "ev", "--workers", "1",
     )  # fmt: skip
+    assert code == 2 and len(out.strip().splitlines()) == 1
+    assert f"the newest pretrain run in {res} ({res / 'pre'}) lacks modules" in out
+    code, out = qd(
+        "evaluate", "--map", "validation", "--config", "quick", "--episodes", "2",
+        "--results", res, "--name", "ev", "--workers", "1", "--weights", res / "pre",
+    )  # fmt: skip
     assert code == 0, out
-    assert out.startswith(f"evaluating {res / 'pre'}: the newest complete pretrain run in {res}\n")
     assert "│ ev  │ evaluate │     1 │          0 │             2 │ new   │" in out
     assert f"{res / 'ev'}: validation, 2 episodes x 1 seeds: mean score" in out
 

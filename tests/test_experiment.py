@@ -264,8 +264,10 @@ def test_a_tiny_grid_runs_end_to_end_skips_and_resumes(tmp_path):
     assert order == sorted(order)
     root = results / "tiny"
     assert sorted(p.name for p in root.iterdir()) == sorted(
-        [*names, "figures", "summary.csv", "summary.md"]
+        [*names, "figures", "findings", "summary.csv", "summary.md"]
     )
+    # The grid can test findings (train, finetune, pretrained only): qd findings ran last.
+    assert (root / "findings" / "findings.md").is_file()
     assert _status(path, results) == {n: ("done", {0: "done", 1: "done"}) for n in names}
     eps = pd.read_parquet(root / "finetune" / "seed=0" / "episodes.parquet")
     assert eps.step_end.max() == 200 and (eps.steps <= 100).all()
