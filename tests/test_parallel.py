@@ -104,7 +104,8 @@ def test_ray_gives_the_same_logs_and_weights_as_local(
         events = (run / f"seed={seed}" / "events.log").read_text()
         assert f"in {worker_root}/ray-seed{seed}-" in events, events
         names = sorted(p.name for p in (run / f"seed={seed}").iterdir())
-        assert names == [
+        curves = [n for n in names if n.startswith("events.out.tfevents.")]  # live curves
+        assert len(curves) == 1 and sorted(set(names) - set(curves)) == [
             "checkpoint.npz", "episodes.parquet", "evals.parquet", "events.log", "weights.npz"
         ]  # fmt: skip
     assert list(worker_root.iterdir()) == []  # staging folders removed

@@ -19,6 +19,9 @@ class Progress:
     last_eval: float | None = None
     done: bool = False
     note: str = ""
+    # Evaluation episodes played and planned (a training seed; the ETA counts them too).
+    eval_done: int = 0
+    eval_total: int = 0
 
 
 ProgressFn = Callable[[Progress], None]

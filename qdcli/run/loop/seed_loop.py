@@ -31,6 +31,7 @@ from qdcli.run.folder.checkpoint import (
     save_checkpoint,
 )
 from qdcli.run.folder.event_log import append_event
+from qdcli.run.folder.live_curves import LiveCurves
 from qdcli.run.folder.logs import EPISODES, EVALS, log_path, read_log, seed_dir, write_log
 from qdcli.run.loop.compiled_steps import CompiledSteps, engine_step
 from qdcli.run.loop.episode import EpisodeTally
@@ -41,6 +42,7 @@ from qdcli.run.loop.tasks import (
     EvalTask,
     Phase,
     SeedTask,
+    eval_episodes_total,
     evals_due,
     map_for_episode,
     total_steps,
@@ -86,11 +88,13 @@ class _Seed:
         self.ckpt_path = checkpoint_path(self.dir)
         self.sessions: dict[str, GameSession] = {}
         self.total = total_steps(task)
+        self.eval_total = eval_episodes_total(task)
         self.restarts = 0
         # Spare workers: evaluations run there while training goes on (eval_pool.py).
         self.evals: EvalPool | None = None
         self.phase: Phase | None = None  # the phase running (progress of late evaluations)
         self.rates: schedules.RateTable | None = None  # its α and ε by step
+        self.curves: LiveCurves | None = None  # TensorBoard scalars while it runs
 
     # -- sessions ----------------------------------------------------------------------
 
@@ -182,6 +186,19 @@ class _Seed:
         if st.done:
             self._report(st, done=True)
             return
+        phases = self.task.phases  # every phase done, not written done: weights are next
+        self._report(st, phase=phases[min(st.phase_index, len(phases) - 1)], note="starting")
+        offsets, at = {}, 0
+        for p in self.task.phases:
+            offsets[p.name], at = at, at + p.steps
+        self.curves = LiveCurves(self.dir, offsets, resume_step=st.total_step)
+        try:
+            self._run_phases(st)
+        finally:
+            self.curves.close()
+            self.curves = None
+
+    def _run_phases(self, st: _SeedState) -> None:
         while st.phase_index < len(self.task.phases):
             phase = self.task.phases[st.phase_index]
             modules = build_modules(self.cfg.modules, phase.modules, self.cfg.game.fov, phase.bias)
@@ -324,6 +341,8 @@ class _Seed:
         for name, rate in agent.episode_obey_rates().items():
             row[f"obey_{name}"] = rate
         st.episode_rows.append(row)
+        if self.curves is not None:
+            self.curves.episode(row)
         st.episode += 1
         self._report(st, phase=phase, last_score=row["score"])
         return evaluated
@@ -338,14 +357,14 @@ class _Seed:
             self.evals.submit(*point, modules, player)
             return
         n = self.task.eval_episodes
-        self._report(st, phase=phase, note=f"evaluating 0/{n}")  # shown while it plays
+        self._report(st, phase=phase, note=f"eval 0/{n}")  # shown while it plays
 
         def report(i: int, result: dict) -> None:
             if i + 1 < n:
-                self._report(st, phase=phase, note=f"evaluating {i + 1}/{n}")
+                self._report(st, phase=phase, note=f"eval {i + 1}/{n}", eval_playing=i + 1)
 
         rows = evaluate_point(*point, modules, player, self.session, on_episode=report)
-        st.eval_rows += rows
+        self._add_eval_rows(st, rows)
         self._report(st, phase=phase, last_eval=_mean_score(rows))
 
     def _collect_evals(self, st: _SeedState, *, wait: bool = False) -> None:
@@ -353,8 +372,13 @@ class _Seed:
         if self.evals is None:
             return
         for rows in self.evals.collect(wait=wait):
-            st.eval_rows += rows
+            self._add_eval_rows(st, rows)
             self._report(st, phase=self.phase, last_eval=_mean_score(rows))
+
+    def _add_eval_rows(self, st: _SeedState, rows: list[dict]) -> None:
+        st.eval_rows += rows
+        if self.curves is not None:
+            self.curves.evaluation(rows)
 
     def _evaluated_agent(
         self, phase: Phase, agent: ModularAgent
@@ -395,7 +419,9 @@ class _Seed:
         last_score: float | None = None,
         last_eval: float | None = None,
         note: str = "",
+        eval_playing: int = 0,
     ) -> None:
+        """eval_playing: episodes of the evaluation in progress already played."""
         self.progress(
             Progress(
                 seed=self.task.seed,
@@ -409,6 +435,8 @@ class _Seed:
                 last_eval=last_eval,
                 done=done,
                 note=note,
+                eval_done=self.eval_total if done else len(st.eval_rows) + eval_playing,
+                eval_total=self.eval_total,
             )
         )
 

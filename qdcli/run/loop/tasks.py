@@ -80,6 +80,12 @@ def task_work(task: Task) -> int:
     return total_steps(task) if isinstance(task, SeedTask) else task.episodes
 
 
+def eval_episodes_total(task: SeedTask) -> int:
+    """Evaluation episodes a seed task plays, every phase's evaluations together."""
+    every = task.eval_every
+    return sum(evals_due(p.steps, p.steps, every) for p in task.phases) * task.eval_episodes
+
+
 def evals_due(phase_steps: int, step: int, every: int) -> int:
     """How many evaluations of a phase of `phase_steps` steps should have run by `step`:
     one before training, one per `every` steps, and one at the end of the phase (unless

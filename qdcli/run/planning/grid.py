@@ -18,8 +18,7 @@ from pathlib import Path
 
 from qdcli.config import Config, ExperimentConfig, ExperimentRun, load_config, override
 from qdcli.errors import QdError
-from qdcli.run.folder.checkpoint import checkpoint_path, load_checkpoint
-from qdcli.run.folder.logs import EVALS, log_path, seed_dir
+from qdcli.run.folder.logs import EVALS, log_path, read_log, seed_dir
 from qdcli.run.folder.run_toml import has_run_toml, read_run_toml
 from qdcli.run.loop.tasks import evals_due
 from qdcli.run.planning.plan import (
@@ -31,6 +30,7 @@ from qdcli.run.planning.plan import (
     plan_evaluation,
     plan_training,
 )
+from qdcli.run.planning.run_dir import seed_progress
 
 SEED_STATES = ("done", "running", "missing")
 
@@ -214,18 +214,9 @@ def plan_grid(path: Path, results: Path, overrides: Overrides = Overrides()) -> 
 
 
 def seed_state(run: GridRun, seed: int) -> tuple[str, int]:
-    """(done | running | missing, learning steps checkpointed) of one seed on disk.
-    "running" = a checkpoint but not finished: running now, or interrupted."""
-    if run.method == "evaluate":
-        done = log_path(run.run_dir, seed, EVALS).is_file()
-        return ("done" if done else "missing"), 0
-    folder = seed_dir(run.run_dir, seed)
-    ckpt = load_checkpoint(checkpoint_path(folder))
-    if ckpt is None:
-        return "missing", 0
-    if ckpt.done and (folder / "weights.npz").is_file():
-        return "done", run.steps_per_seed
-    return "running", ckpt.total_step
+    """(done | running | missing, learning steps checkpointed) of one seed on disk."""
+    state, steps = seed_progress(run.run_dir, run.method, seed)
+    return state, run.steps_per_seed if state == "done" else steps
 
 
 def _conflict(run: GridRun) -> str | None:
@@ -252,6 +243,22 @@ def run_status(run: GridRun) -> RunStatus:
 
 def grid_status(grid: Grid) -> list[RunStatus]:
     return [run_status(r) for r in grid.runs]
+
+
+def latest_evaluation(run_dir: Path, seeds: list[int]) -> tuple[float, int] | None:
+    """(mean score, seeds) of the seeds' latest evaluations, from the evals logs they
+    have flushed (at each checkpoint, and after each evaluation of an inline one); None
+    if no seed has one yet."""
+    means = []
+    for seed in seeds:
+        path = log_path(run_dir, seed, EVALS)
+        rows = read_log(path) if path.is_file() else []
+        if not rows:
+            continue
+        key = (rows[-1].get("phase"), rows[-1].get("eval_index"))  # rows come in order
+        scores = [r["score"] for r in rows if (r.get("phase"), r.get("eval_index")) == key]
+        means.append(sum(scores) / len(scores))
+    return (sum(means) / len(means), len(means)) if means else None
 
 
 # ------------------------------------------------------------------------------- run

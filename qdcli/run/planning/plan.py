@@ -22,7 +22,15 @@ from qdcli.config import Config, MapConfig, ScoreRule
 from qdcli.errors import QdError
 from qdcli.run.folder.logs import seed_dir
 from qdcli.run.loop.evaluation import check_eval_task
-from qdcli.run.loop.tasks import EvalTask, Phase, SeedTask, Task, evals_due, task_work
+from qdcli.run.loop.tasks import (
+    EvalTask,
+    Phase,
+    SeedTask,
+    Task,
+    eval_episodes_total,
+    task_work,
+    total_steps,
+)
 from qdcli.world.session import resolve_wad
 from qdcli.world.wad import check_map_lump
 
@@ -71,9 +79,8 @@ def plan_cost(plan: RunPlan) -> PlanCost:
     task = plan.tasks[0] if plan.tasks else None
     if task is None:
         return PlanCost(0, 0, 0)
-    steps = sum(p.steps for p in task.phases)  # type: ignore[union-attr]
-    evals = sum(evals_due(p.steps, p.steps, task.eval_every) for p in task.phases)  # type: ignore[union-attr]
-    return PlanCost(seeds, steps, evals * task.eval_episodes)  # type: ignore[union-attr]
+    assert isinstance(task, SeedTask)
+    return PlanCost(seeds, total_steps(task), eval_episodes_total(task))
 
 
 def seeds_from(n: int | None, seed_list: str | None, default: int) -> tuple[int, ...]:

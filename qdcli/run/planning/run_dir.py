@@ -8,7 +8,9 @@ import time
 from pathlib import Path
 
 from qdcli.errors import QdError
+from qdcli.run.folder.checkpoint import checkpoint_path, load_checkpoint
 from qdcli.run.folder.lock import claim_new_run_dir, hold_run_lock
+from qdcli.run.folder.logs import EVALS, log_path, seed_dir
 from qdcli.run.folder.run_toml import (
     RunToml,
     git_commit,
@@ -88,3 +90,27 @@ def prepare_run_dir(plan: RunPlan, *, resume: bool, argv: list[str]) -> None:
         **plan.meta,
     }
     write_run_toml(plan.run_dir, run, plan.config)
+
+
+def seed_progress(run_dir: Path, method: str, seed: int) -> tuple[str, int]:
+    """(done | running | missing, learning steps checkpointed) of one seed on disk.
+    "running" = a checkpoint but not finished: running now, or interrupted."""
+    if method == "evaluate":
+        done = log_path(run_dir, seed, EVALS).is_file()
+        return ("done" if done else "missing"), 0
+    folder = seed_dir(run_dir, seed)
+    ckpt = load_checkpoint(checkpoint_path(folder))
+    if ckpt is None:
+        return "missing", 0
+    if ckpt.done and (folder / "weights.npz").is_file():
+        return "done", ckpt.total_step
+    return "running", ckpt.total_step
+
+
+def resume_state(plan: RunPlan) -> str:
+    """The plan table's state of a run to resume: done (every seed is), partial k/n
+    (k seeds are), else resume."""
+    done = sum(seed_progress(plan.run_dir, plan.method, s)[0] == "done" for s in plan.seeds)
+    if done == len(plan.seeds):
+        return "done"
+    return f"partial {done}/{len(plan.seeds)}" if done else "resume"
