@@ -32,7 +32,8 @@ KERNEL_SOURCES = (
 )  # fmt: skip
 
 
-def _sources_digest() -> str:
+def sources_digest() -> str:
+    """sha256 over every KERNEL_SOURCES file: what the compiled machine code depends on."""
     root = Path(__file__).parent
     digest = hashlib.sha256()
     for name in KERNEL_SOURCES:
@@ -40,7 +41,7 @@ def _sources_digest() -> str:
     return digest.hexdigest()
 
 
-_SOURCES = _sources_digest()
+_SOURCES = sources_digest()
 
 
 class _SourceKeyedCache(FunctionCache):

@@ -224,29 +224,63 @@ def tomli_w_roundtrip(data: dict) -> dict:
     return tomllib.loads(tomli_w.dumps(data))
 
 
-def _render(display: RunDisplay) -> str:
+def _render(display: RunDisplay, width: int = 80) -> str:
     out = io.StringIO()
-    Console(file=out, width=160).print(display._table())
+    Console(file=out, width=width).print(display._table())
     return out.getvalue()
+
+
+def _row(text: str, first: str) -> list[str]:
+    line = next(line for line in text.splitlines() if line.split()[:1] == [first])
+    return line.split()
 
 
 def test_the_display_shows_the_first_evaluation_and_no_false_eta():
     d = RunDisplay("run", [0, 1], 2000, plain=True)
-    d(Progress(0, "train", 0, 1000, 0, note="evaluating 0/5"))
+    d(Progress(0, "train", 0, 1000, 0, note="eval 0/5"))
     text = _render(d)
-    assert "train: evaluating 0/5" in text and "0:00:00" not in text
-    assert re.search(r"│\s+1 │\s+waiting │", text)
+    assert _row(text, "0") == ["0", "train", "eval", "0/5"] and "0:00:00" not in text
+    assert _row(text, "1") == ["1", "waiting"]
     d(Progress(1, "train", 0, 1000, 0, last_eval=12.5))  # its first report: the eval result
     assert "12.5" in _render(d)
     d.rows[0].t0 = time.monotonic() - 10  # 500 steps in 10 s: 50 steps/s, 10 s to go
     d(Progress(0, "train", 500, 1000, 3))
-    row = next(line for line in _render(d).splitlines() if line.startswith("│    0 │"))
-    assert re.search(r"500/1,000 │\s+50 │ 0:00:10 │", row), row
+    assert _row(_render(d), "0") == ["0", "train", "500/1,000", "50", "0:00:10"]
 
     e = RunDisplay("ev", [0], 10, plain=True, unit="episodes")
     e(Progress(0, "evaluate", 0, 10, 0))
     text = _render(e)
-    assert "episodes/s" in text and "0/10" in text and "steps" not in text
+    assert "ep/s" in text and "0/10" in text and "steps" not in text
+
+
+def test_the_eta_counts_the_evaluations_left_and_all_is_the_sum_of_the_seeds():
+    # 1000 steps and 4 evaluation episodes (of 100 steps each in the estimate) per seed.
+    d = RunDisplay("run", [0, 1, 2], 3000, plain=True, eval_cost=100)
+    for seed in (0, 1):
+        d(Progress(seed, "train", 0, 1000, 0, note="eval 0/2", eval_total=4))
+        d.rows[seed].t0 = time.monotonic() - 10
+        # 10 s: 2 episodes (200) + 300 steps = 500 units; 900 left: 18 s at 50 units/s
+        d(Progress(seed, "train", 300, 1000, 2, eval_done=2, eval_total=4))
+    text = _render(d)
+    assert _row(text, "0")[3:5] == ["30", "0:00:18"]
+    # all: 60 steps/s (30 + 30); left: 900 + 900 + a waiting seed's 1400 at 100 units/s
+    assert _row(text, "all")[1:4] == ["600/3,000", "60", "0:00:32"]
+    d(Progress(0, "train", 1000, 1000, 5, done=True, eval_done=4, eval_total=4))
+    assert _row(_render(d), "0")[1:3] == ["done", "1,000"]
+
+
+def test_the_live_table_fits_80_columns_and_keeps_its_width():
+    d = RunDisplay("a-long-grid/finetune_rotate-run", [0], 1_500_000, plain=True)
+    widths = set()
+    for phase, note in (("health", ""), ("finetune_rotate", "eval 49/50"), ("exploration", "")):
+        d(Progress(0, phase, 1_234_567, 1_500_000, 12_345, 1234.5, -1234.5, note=note))
+        text = _render(d)
+        lines = [line for line in text.splitlines() if line.strip()]
+        assert all(len(line) <= 80 for line in lines), text
+        assert ("eval 49/50" if note else "1.23M/1.50M") in text
+        assert "1234.5" in text and "-1234.5" in text and f" {phase} " in text
+        widths.add(max(len(line.rstrip()) for line in lines[1:]))
+    assert len(widths) == 1  # a phase's name does not move the columns
 
 
 def test_options_are_declared_once():

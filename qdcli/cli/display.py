@@ -17,11 +17,15 @@ from rich.table import Table
 from qdcli.errors import QdError
 from qdcli.run.loop.progress import Progress
 
+PHASE_WIDTH = 17  # the longest method name, finetune_modules (a longer name: an ellipsis)
+
 
 class _Row:
-    def __init__(self, p: Progress) -> None:
+    def __init__(self, p: Progress, eval_cost: int) -> None:
+        self.eval_cost = eval_cost
         self.t0 = time.monotonic()
         self.step0 = p.step
+        self.work0 = self.work(p)
         self.last_score: float | None = None
         self.last_eval: float | None = None
         self.update(p)
@@ -33,20 +37,43 @@ class _Row:
         if p.last_eval is not None:
             self.last_eval = p.last_eval
 
+    def work(self, p: Progress) -> int:
+        """What the ETA counts: learning steps and evaluation episodes, an episode
+        costing `eval_cost` steps (the plan's assumption)."""
+        return p.step + p.eval_done * self.eval_cost
+
+    def total_work(self) -> int:
+        return self.p.total + self.p.eval_total * self.eval_cost
+
     def rate(self) -> float:
         """Steps (episodes) per second since this seed's first report; 0.0: not known yet."""
         dt = time.monotonic() - self.t0
-        return (self.p.step - self.step0) / dt if dt > 0 else 0.0
+        return (self.p.step - self.step0) / dt if dt > 0 and not self.p.done else 0.0
+
+    def work_rate(self) -> float:
+        dt = time.monotonic() - self.t0
+        return (self.work(self.p) - self.work0) / dt if dt > 0 and not self.p.done else 0.0
+
+    def eta_s(self) -> float | None:
+        """Seconds left (training and evaluation), None while the rate is not known."""
+        rate = self.work_rate()
+        return (self.total_work() - self.work(self.p)) / rate if rate > 0 else None
 
     def phase(self) -> str:
-        """What the seed does now: its phase, or the evaluation in progress."""
-        if self.p.done:
-            return "done"
-        return f"{self.p.phase}: {self.p.note}" if self.p.note else self.p.phase
+        return "done" if self.p.done else self.p.phase
+
+    def progress(self) -> str:
+        """Steps done of the total, or what the seed does in between (an evaluation's
+        episodes, starting): the phase column keeps its width."""
+        p = self.p
+        if p.done:
+            return _count(p.total)
+        return p.note or f"{_count(p.step)}/{_count(p.total)}"
 
 
 class RunDisplay:
-    """Feed it Progress records; use as a context manager around the run."""
+    """Feed it Progress records; use as a context manager around the run. The live
+    table fits 80 columns and keeps its width while phases change."""
 
     def __init__(
         self,
@@ -57,9 +84,11 @@ class RunDisplay:
         plain: bool | None = None,
         interval_s: float = 10.0,
         unit: str = "steps",
+        eval_cost: int = 0,
     ) -> None:
         self.title = title
         self.unit = unit  # what Progress.step counts: "steps", or "episodes" (evaluate)
+        self.eval_cost = eval_cost  # steps an evaluation episode counts as in the ETA
         self.rows: dict[int, _Row] = {}
         self.seeds = seeds
         self.totals = totals
@@ -68,7 +97,6 @@ class RunDisplay:
         self.interval_s = interval_s
         self._last_print = 0.0
         self._live: Live | None = None
-        self._t0 = time.monotonic()
 
     def __enter__(self) -> RunDisplay:
         if not self.plain:
@@ -86,7 +114,7 @@ class RunDisplay:
     def __call__(self, p: Progress) -> None:
         row = self.rows.get(p.seed)
         if row is None:
-            self.rows[p.seed] = _Row(p)
+            self.rows[p.seed] = _Row(p, self.eval_cost)
         else:
             row.update(p)
         if self._live is not None:
@@ -95,47 +123,54 @@ class RunDisplay:
             self._print_line()
 
     def _table(self) -> Table:
-        t = Table(title=self.title, expand=False)
-        for col in (
-            "seed",
-            "phase",
-            self.unit,
-            f"{self.unit}/s",
-            "ETA",
-            "episodes",
-            "last score",
-            "last eval",
+        t = Table(title=self.title, box=None, expand=False, pad_edge=False)  # 79 columns
+        rate_head = "steps/s" if self.unit == "steps" else "ep/s"
+        for head, width in zip(
+            ("seed", "phase", self.unit, rate_head, "ETA", "score", "eval"),
+            (4, PHASE_WIDTH, 12, 7, 8, 7, 7),
+            strict=True,
         ):
-            t.add_column(col, justify="right")
-        done = 0
+            left = head == "phase"
+            t.add_column(
+                head, justify="left" if left else "right", min_width=width, max_width=width,
+                no_wrap=True, overflow="ellipsis",
+            )  # fmt: skip
         for seed in self.seeds:
             r = self.rows.get(seed)
             if r is None:
-                t.add_row(str(seed), "waiting", "", "", "", "", "", "")
+                t.add_row(str(seed), "waiting", "", "", "", "", "")
                 continue
-            p = r.p
-            done += p.step - r.step0
-            rate = r.rate()
-            eta = _fmt_eta((p.total - p.step) / rate) if rate > 0 and not p.done else ""
+            p, rate, eta = r.p, r.rate(), r.eta_s()
             t.add_row(
                 str(seed),
                 r.phase(),
-                f"{p.step:,}/{p.total:,}",
+                r.progress(),
                 f"{rate:,.0f}" if rate > 0 else "",
-                eta,
-                str(p.episodes),
+                _fmt_eta(eta) if eta is not None and not p.done else "",
                 _fmt(r.last_score),
                 _fmt(r.last_eval),
             )
         t.add_section()
-        elapsed = time.monotonic() - self._t0
-        rate = done / elapsed if elapsed > 0 else 0.0
-        finished = sum(r.p.step for r in self.rows.values())
-        left = self.totals - finished
-        eta = _fmt_eta(left / rate) if rate > 0 and left > 0 else ""
-        shown = f"{rate:,.0f}" if rate > 0 else ""
-        t.add_row("all", "", f"{finished:,}/{self.totals:,}", shown, eta, "", "", "")
+        done = f"{_count(self._done())}/{_count(self.totals)}"
+        t.add_row("all", "", done, *self._all_rate_eta(), "", "")
         return t
+
+    def _done(self) -> int:
+        return sum(r.p.step for r in self.rows.values())
+
+    def _all_rate_eta(self) -> tuple[str, str]:
+        """The run's rate (the sum of its running seeds') and ETA: the work left over
+        the work rate of the seeds running now (seeds wait for a free worker)."""
+        running = [r for r in self.rows.values() if not r.p.done]
+        rate = sum(r.rate() for r in running)
+        work_rate = sum(r.work_rate() for r in running)
+        left = sum(r.total_work() - r.work(r.p) for r in running)
+        waiting = [s for s in self.seeds if s not in self.rows]
+        if waiting and running:  # a waiting seed plays all of a running seed's work
+            left += len(waiting) * max(r.total_work() for r in running)
+        shown = f"{rate:,.0f}" if rate > 0 else ""
+        eta = _fmt_eta(left / work_rate) if work_rate > 0 and left > 0 else ""
+        return shown, eta
 
     def _print_line(self, force: bool = False) -> None:
         now = time.monotonic()
@@ -148,12 +183,23 @@ class RunDisplay:
         mean_eval = f" mean last eval {sum(evals) / len(evals):.1f}" if evals else ""
         busy = sorted({r.p.note for r in self.rows.values() if r.p.note and not r.p.done})
         now = f" ({', '.join(busy)})" if busy else ""
+        eta = self._all_rate_eta()[1]
+        eta = f", ETA {eta}" if eta else ""
         print(
             f"[{self.title}] {done:,}/{self.totals:,} {self.unit}, {finished}/{len(self.seeds)} "
-            f"seeds done{mean_eval}{now}",
+            f"seeds done{eta}{mean_eval}{now}",
             file=sys.stdout,
             flush=True,
         )
+
+
+def _count(n: int) -> str:
+    """A step count in at most 6 characters: 9,999, 12.3k, 1.50M."""
+    if n < 10_000:
+        return f"{n:,}"
+    if n < 1_000_000:
+        return f"{n / 1000:.1f}k" if n < 100_000 else f"{n / 1000:.0f}k"
+    return f"{n / 1e6:.2f}M" if n < 10_000_000 else f"{n / 1e6:.1f}M"
 
 
 def _fmt(x: float | None) -> str:

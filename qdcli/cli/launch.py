@@ -40,6 +40,11 @@ def console() -> Console:
     return out if out.is_terminal else Console(width=120)
 
 
+def say_measuring(line: str) -> None:
+    """What the plan says while the speed measurement (and the first compile) runs."""
+    typer.echo(f"{line} ...", err=True)
+
+
 def print_plan(
     title: str,
     rows: list[PlanRow],
@@ -116,13 +121,16 @@ def run_with_display(
     address: str | None,
     resume_hint: str,
     title: str | None = None,
+    eval_cost: int = 0,
 ) -> None:
     """`execute.execute` with the live display: makes (or checks, on resume) the plan's
-    run folder and runs its tasks. On Ctrl-C: one line with `resume_hint`, exit 130."""
+    run folder and runs its tasks. On Ctrl-C: one line with `resume_hint`, exit 130.
+    eval_cost: the steps an evaluation episode counts as in the live ETA (the plan's)."""
     check(plan, resume=resume, hold=True)
     unit = "episodes" if plan.method == "evaluate" else "steps"
     try:
-        with RunDisplay(title or plan.run_dir.name, plan.seeds, plan.work, unit=unit) as display:
+        title = title or plan.run_dir.name
+        with RunDisplay(title, plan.seeds, plan.work, unit=unit, eval_cost=eval_cost) as display:
             execute(
                 plan,
                 display,

@@ -1,9 +1,14 @@
 """This machine's training speed, for the time estimate printed before a run starts.
 
-Measured once (1000 steps of the real training loop on one pinned core, a few seconds)
-and cached per machine and engine settings in `$XDG_CACHE_HOME/qd/speed.json` (default
-`~/.cache/qd/`), so a plan costs nothing after the first time. Never part of a run: a
-cache someone edited only changes an estimate.
+Measured once per install (MEASURE_STEPS of the real training loop on one pinned core,
+a few seconds) and cached per machine, engine settings and compiled kernels in
+`$XDG_CACHE_HOME/qd/speed.json` (default `~/.cache/qd/`), so a plan costs nothing after
+the first time. The measurement is taken warm: a short untimed run first compiles (or
+loads) every kernel of the training step, whose compile would otherwise land in the
+timed steps (a first, cold measurement read 468 steps/s where the next read 1,279). The
+kernels' digest is part of the key, so a new install measures (and compiles, once, in
+this process: the seeds' workers then load the compiled step from numba's disk cache).
+Never part of a run: a cache someone edited only changes an estimate.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ import json
 import os
 import platform
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -22,6 +28,7 @@ from qdcli.errors import QdError
 
 MEASURE_MAP = "deathmatch_practice"
 MEASURE_STEPS = 2000  # long enough that the first episode's warm-up is a small part
+WARM_UP_STEPS = 200  # untimed: every kernel of the step is compiled (or loaded) by then
 
 
 @dataclass(frozen=True)
@@ -44,8 +51,16 @@ def _key(cfg: Config) -> str:
     g = cfg.game
     return (
         f"{platform.node()}/{platform.machine()}/{os.cpu_count()} cpus/vizdoom {vizdoom}/"
-        f"{g.resolution}/frameskip {g.frameskip}"
+        f"{g.resolution}/frameskip {g.frameskip}/kernels {kernels_digest()[:12]}"
     )
+
+
+def kernels_digest() -> str:
+    """The compiled kernels' source digest (qdcli/compiled.py): a new install or an edit
+    of a kernel is a new key, measured (and compiled) anew."""
+    from qdcli.compiled import sources_digest
+
+    return sources_digest()
 
 
 def _read_cache(path: Path) -> dict:
@@ -65,22 +80,43 @@ def measure(cfg: Config) -> float:
 
     cores = os.sched_getaffinity(0)
     try:
-        return bench_training(cfg, MEASURE_MAP, MEASURE_STEPS, available_cores()[0])
+        core = available_cores()[0]
+        bench_training(cfg, MEASURE_MAP, WARM_UP_STEPS, core)  # compiles: not timed
+        return bench_training(cfg, MEASURE_MAP, MEASURE_STEPS, core)
     finally:
         os.sched_setaffinity(0, cores)
 
 
-def training_speed(cfg: Config, *, remeasure: bool = False) -> Speed:
-    """The cached measurement for this machine and cfg's engine settings, else a new one
-    (then cached). If the engine cannot be measured, the config's `[experiment]
-    steps_per_s` (or 1000), said to be assumed."""
-    path, key = cache_path(), _key(cfg)
-    cache = _read_cache(path)
-    entry = cache.get(key)
-    if not remeasure and isinstance(entry, dict):
+MEASURING = (
+    "measuring this machine's training speed for the estimate (once per install; the "
+    "first time also compiles the training step, ~15 s)"
+)
+
+
+def cached_speed(cfg: Config) -> Speed | None:
+    """The cached measurement for this machine, cfg's engine settings and this install's
+    kernels; None if there is none."""
+    path = cache_path()
+    entry = _read_cache(path).get(_key(cfg))
+    if isinstance(entry, dict):
         rate, when = entry.get("steps_per_s"), entry.get("measured", "?")
         if isinstance(rate, int | float) and not isinstance(rate, bool) and rate > 0:
             return Speed(float(rate), f"measured on this machine {when}, cached in {path}")
+    return None
+
+
+def training_speed(
+    cfg: Config, *, remeasure: bool = False, say: Callable[[str], None] = lambda line: None
+) -> Speed:
+    """The cached measurement (cached_speed), else a new one, then cached; `say` hears
+    MEASURING first. If the engine cannot be measured, the config's `[experiment]
+    steps_per_s` (or 1000), said to be assumed."""
+    speed = None if remeasure else cached_speed(cfg)
+    if speed is not None:
+        return speed
+    path, key = cache_path(), _key(cfg)
+    cache = _read_cache(path)
+    say(MEASURING)
     try:
         rate = measure(cfg)
     except QdError as err:
