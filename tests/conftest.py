@@ -4,8 +4,16 @@ from __future__ import annotations
 
 import pytest
 
+from qdcli.run.machine.cores import SLOTS_ENV
 from qdcli.world.engine import create_game
 from qdcli.world.map_build import MAP_SOURCES_DIR
+
+
+@pytest.fixture(autouse=True)
+def _core_slots_of_its_own(tmp_path_factory, monkeypatch):
+    """Each test's qd processes take core slots in a folder of the test's own: a test
+    never finds its cores held by another test (or a qd run beside the suite)."""
+    monkeypatch.setenv(SLOTS_ENV, str(tmp_path_factory.mktemp("core-slots")))
 
 
 @pytest.fixture

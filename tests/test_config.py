@@ -213,7 +213,13 @@ def test_known_names_match_vizdoom():
 
 # --------------------------------------------------------------------------- bad input
 
-_DELETE = object()
+
+class _Deleted:
+    def __repr__(self) -> str:  # a stable test id (pytest-xdist compares them)
+        return "<deleted>"
+
+
+_DELETE = _Deleted()
 
 
 def _set(data: dict, dotted: str, value: object) -> None:
@@ -539,14 +545,14 @@ def test_cli_show_prints_the_thesis_numbers(monkeypatch):
     monkeypatch.chdir(REPO)  # the default --config is relative: experiments/thesis.toml
     result = runner.invoke(app, ["config", "show"])
     assert result.exit_code == 0, result.output
-    out = result.output
+    out = " ".join(result.output.split())
     for expected in (
         "experiments/thesis.toml",
         "3,000,000",
         "0.5 → 0.001 over 300,000",
         "0.3 → 0.01 over 2,500,000",
         "0.01 → 0 over 1,500,000",
-        "500,000 steps",
+        "500,000",
         "1,200",
         "shells >= 47: all",
         "+100/kill",
@@ -557,13 +563,58 @@ def test_cli_show_prints_the_thesis_numbers(monkeypatch):
         assert expected in out, expected
 
 
+def test_cli_show_names_every_key_by_its_set_key_and_fits_80_columns():
+    from rich.console import Console
+
+    from qdcli.cli.config import TABLES, render, settings
+    from qdcli.config import config_to_dict
+
+    cfg = load_config(THESIS)
+    console = Console(width=80, record=True)
+    render(cfg, console)
+    lines = console.export_text().splitlines()
+    assert max(map(len, lines)) <= 80
+    keys = {line.split()[0] for line in lines if line.strip()}
+
+    def leaves(node, prefix=""):
+        for key, value in node.items():
+            if isinstance(value, dict):
+                yield from leaves(value, f"{prefix}{key}.")
+            else:
+                yield f"{prefix}{key}"
+
+    data = {k: v for k, v in config_to_dict(cfg).items() if k not in TABLES}
+    expected = set(leaves(data))
+    assert {"agent.normalize_alpha", "agent.arbitrator", "agent.init_weight"} <= expected
+    assert expected <= keys and expected == set(settings(cfg))
+    for name in (*cfg.modules, *cfg.maps, *cfg.methods):
+        assert name in keys, name
+    text = " ".join(lines)
+    for number in ("3,000,000", "2,500,000", "1,500,000", "10,500 tics", "(72 features)"):
+        assert number in text, number  # never cut at the line's end
+    assert "site-packages" not in text and "wad validation.wad:MAP01" in text
+
+
+def test_cli_show_previews_a_set():
+    result = runner.invoke(
+        app, ["config", "show", "-c", str(QUICK), "--set", "agent.gamma=0.9", "--set",
+              "methods.train.steps=1234"],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert re.search(r"agent\.gamma\s+0\.9\b", result.output)
+    assert "steps 1,234;" in result.output
+    bad = runner.invoke(app, ["config", "show", "-c", str(QUICK), "--set", "agent.gama=1"])
+    assert bad.exit_code == 2 and "agent.gama" in bad.output
+
+
 def test_cli_show_one_method(monkeypatch):
     result = runner.invoke(app, ["config", "show", "--config", str(QUICK), "--method", "pretrain"])
     assert result.exit_code == 0, result.output
-    assert "20,000" in result.output and "each module's pretrain map" in result.output
-    assert "navigation_practice" in result.output and "validation" in result.output
-    assert "deathmatch_practice" not in result.output  # pretraining never plays it
-    assert "finetune" not in result.output
+    out = " ".join(result.output.split())  # as read, whatever the lines' width
+    assert "20,000" in out and "each module's pretrain map" in out
+    assert "navigation_practice" in out and "validation" in out
+    assert "deathmatch_practice" not in out  # pretraining never plays it
+    assert "finetune" not in out
 
 
 def test_cli_show_toml_loads_back(tmp_path):

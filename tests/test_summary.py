@@ -121,9 +121,33 @@ def test_renderers(tmp_path):
     assert "200.0 [" in md and "| a | b | 1.00 [0.50, 1.00] |" in md
     assert "P(X > Y) [95% CI, Newcombe score interval]" in md
     tables = summary.render_tables(rows, pairs)
-    # Scores, behaviour (obey rates), pairs: each table narrow enough for a terminal.
-    assert [t.row_count for t in tables] == [2, 2, 1]
-    assert [c.header for c in tables[1].columns][-1] == "episodes"
+    # Scores, the runs, behaviour (obey rates), pairs: each narrow enough for a terminal.
+    assert [t.row_count for t in tables] == [2, 2, 2, 1]
+    assert [c.header for c in tables[2].columns][-1] == "obey"
+
+
+def test_the_terminal_tables_fit_80_columns_and_cut_no_number(tmp_path):
+    runs = [
+        make_run(tmp_path, name, "train", scores)
+        for name, scores in (
+            ("a-run-with-a-long-name", [1234.5, -1000.25, 2500.75]),
+            ("b", [10, 20, 30]),
+            ("c", [-5.5, 3.25, 99.5]),
+        )
+    ]
+    rows, pairs = summary.summarize(runs, ci="t", n_boot=100)
+    console = Console(record=True, width=80)
+    for table in summary.render_tables(rows, pairs):
+        console.print(table)
+    text = console.export_text()
+    assert max(len(line) for line in text.splitlines()) <= 80
+    header, cells = summary.display_rows(rows, compact=True)
+    words = set(text.split())
+    numbers = [header.index(h) for h in ("final mean [95% CI]", "IQM [95% CI]", "max", "seeds")]
+    for row in cells:
+        for i in numbers:
+            for word in row[i].split():
+                assert word in words, (header[i], row[i])  # whole, on one line
 
 
 def test_summary_errors(tmp_path):
@@ -149,8 +173,8 @@ def test_cli_summary_formats(tmp_path, cli):
     res = cli("summary", a, "--format", "markdown")
     assert res.exit_code == 0 and res.output.startswith("| run |")
     res = cli("summary", a, b)
-    assert res.exit_code == 0 and "Probability of improvement" in res.output
-    assert "200.0" in res.output
+    assert res.exit_code == 0 and "probability of improvement" in res.output
+    assert "200 [" in res.output  # compact: no decimals from 100 up
 
 
 def test_cli_summary_errors_are_one_line(tmp_path, cli):

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from rich import box
 from rich.table import Table
 from rich.text import Text
 
@@ -176,18 +177,22 @@ def _label(row) -> str:
 # ------------------------------------------------------------------------- rendering
 
 
-def _num(v: float, digits: int = 1) -> str:
-    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
+def _num(v: float, digits: int = 1, compact: bool = False) -> str:
+    """compact (the terminal's tables): no decimals from 100 up, where they say nothing
+    that the seeds' spread does not drown."""
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    return f"{v:.0f}" if compact and abs(v) >= 100 else f"{v:.{digits}f}"
 
 
-def _ci(m: float, lo: float, hi: float, digits: int = 1) -> str:
+def _ci(m: float, lo: float, hi: float, digits: int = 1, compact: bool = False) -> str:
     if math.isnan(lo) or math.isnan(hi):
-        return _num(m, digits)
-    return f"{_num(m, digits)} [{_num(lo, digits)}, {_num(hi, digits)}]"
+        return _num(m, digits, compact)
+    return f"{_num(m, digits, compact)} [{_num(lo, digits, compact)}, {_num(hi, digits, compact)}]"
 
 
-def display_rows(rows: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
-    """Human-readable header and cells (CIs as 'mean [lo, hi]')."""
+def display_rows(rows: pd.DataFrame, *, compact: bool = False) -> tuple[list[str], list[list[str]]]:
+    """Human-readable header and cells (CIs as 'mean [lo, hi]'; compact: see _num)."""
     header = ["run", "method", "seeds", "steps/seed", "eval map", "final mean [95% CI]",
               "IQM [95% CI]", "max", "best seed", _obey_header(rows),
               "episodes", "agent", "P(> others)", "rank"]  # fmt: skip
@@ -201,9 +206,9 @@ def display_rows(rows: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
                 str(r["seeds"]),
                 f"{r['steps']:,}",
                 r["eval_map"],
-                _ci(r["final_mean"], r["final_lo"], r["final_hi"]),
-                _ci(r["iqm"], r["iqm_lo"], r["iqm_hi"]),
-                _num(r["max"]),
+                _ci(r["final_mean"], r["final_lo"], r["final_hi"], compact=compact),
+                _ci(r["iqm"], r["iqm_lo"], r["iqm_hi"], compact=compact),
+                _num(r["max"], compact=compact),
                 str(r["best_seed"]),
                 "/".join(_num(r[c], 2) for c in obey_columns(rows)),
                 f"{r['episodes']:,}",
@@ -221,9 +226,30 @@ def display_pairs(pairs: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
     return header, cells
 
 
-# The terminal gets two narrower tables instead of one too wide for 80 columns.
-_SCORE_COLUMNS = ("run", "seeds", "steps/seed", "eval map", "final mean [95% CI]",
-                  "IQM [95% CI]", "max", "best seed", "P(> others)", "rank")  # fmt: skip
+# The terminal gets narrow tables instead of one too wide for 80 columns: numbers never
+# wrap or shrink (no_wrap), names fold onto more lines when the width is short.
+_TERMINAL_TABLES = (
+    ("final evaluation", ("run", "seeds", "mean [95% CI]", "IQM [95% CI]", "P(> others)",
+                          "rank")),
+    ("runs", ("run", "method", "steps/seed", "eval map", "max", "best seed")),
+    ("obey rates late in training (last 10% of steps), training episodes",
+     ("run", "agent", "episodes", "obey")),
+)  # fmt: skip
+_TEXT_COLUMNS = ("run", "method", "eval map", "agent", "X", "Y")
+
+
+def _terminal_table(title: str, header: list[str], cells: list[list[str]]) -> Table:
+    t = Table(title=title, box=box.SIMPLE_HEAD, title_justify="left", pad_edge=False)
+    for j, h in enumerate(header):
+        text = h in _TEXT_COLUMNS
+        widest = max((len(row[j]) for row in cells), default=len(h))
+        t.add_column(
+            h, justify="left" if text else "right", no_wrap=not text, overflow="fold",
+            min_width=min(widest, 10) if text else widest,
+        )  # fmt: skip
+    for row in cells:
+        t.add_row(*map(Text, row))  # Text: "run [module]" is no style tag
+    return t
 
 
 def _obey_header(rows: pd.DataFrame) -> str:
@@ -231,30 +257,22 @@ def _obey_header(rows: pd.DataFrame) -> str:
 
 
 def render_tables(rows: pd.DataFrame, pairs: pd.DataFrame) -> list[Table]:
-    header, cells = display_rows(rows)
+    """The summary for a terminal: tables that fit 80 columns without cutting a number."""
+    header, cells = display_rows(rows, compact=True)
+    short = {"final mean [95% CI]": "mean [95% CI]"}  # the table's title says "final"
+    header = ["obey" if h.startswith("obey ") else short.get(h, h) for h in header]
     out = []
-    for title, columns in (
-        (f"qd summary: final evaluation (seed = unit; mean CI: {_ci_words(rows)})", _SCORE_COLUMNS),
-        (
-            "obey rates late in training (last 10% of steps), training episodes",
-            ("run", "method", "agent", _obey_header(rows), "episodes"),
-        ),
-    ):
-        t = Table(title=title)
+    for title, columns in _TERMINAL_TABLES:
         keep = [header.index(c) for c in columns]
-        for c in columns:
-            t.add_column(c, justify="left" if c in ("run", "method", "eval map") else "right")
-        for row in cells:
-            t.add_row(*(Text(row[i]) for i in keep))  # Text: "run [module]" is no style tag
-        out.append(t)
+        if title == "final evaluation":
+            title = f"qd summary: final evaluation (seed = unit; mean CI: {_ci_words(rows)})"
+        elif columns[-1] == "obey":
+            title += f"; obey {_obey_header(rows).removeprefix('obey ')}"
+        out.append(_terminal_table(title, columns, [[row[i] for i in keep] for row in cells]))
     if len(pairs):
         header, cells = display_pairs(pairs)
-        p = Table(title=f"Probability of improvement on final evaluation scores ({POI_CI})")
-        for h in header:
-            p.add_column(h)
-        for c in cells:
-            p.add_row(*map(Text, c))
-        out.append(p)
+        header[-1] = "P(X > Y) [95% CI]"
+        out.append(_terminal_table(f"probability of improvement ({POI_CI})", header, cells))
     return out
 
 

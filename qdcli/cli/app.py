@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Annotated
 
 import typer
-from typer.core import TyperGroup
+from typer.core import TyperGroup, TyperOption
 
 from qdcli import __version__
 from qdcli.cli.baseline import register as register_baseline
@@ -23,6 +23,17 @@ from qdcli.cli.plot import register as register_plot
 from qdcli.cli.train import register as register_training
 from qdcli.cli.video import register as register_video
 from qdcli.errors import QdError
+
+_type_shown = TyperOption.display_type_rich
+
+
+def _no_type_for_a_flag(self: TyperOption, ctx) -> str | None:
+    return "" if self.is_flag else _type_shown(self, ctx)
+
+
+# typer's help shows every option's type, `<bool>` for a flag too (--resume, --dry-run,
+# -h), as if it took a value: a flag shows none, as in click's own help.
+TyperOption.display_type_rich = _no_type_for_a_flag  # type: ignore[method-assign]
 
 
 class _QdGroup(TyperGroup):

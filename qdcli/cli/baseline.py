@@ -12,8 +12,6 @@ import typer
 
 from qdcli.cli.options import Options, shared_options
 from qdcli.errors import QdError
-from qdcli.run.planning.plan import default_run_name, seeds_from
-from qdcli.run.planning.run_dir import prepare_run_dir
 
 
 @shared_options(
@@ -33,6 +31,8 @@ def baseline(
 ) -> None:
     """Train a PPO or DQN baseline with qd's budget (methods.train.steps) and evaluation."""
     from qdcli.baselines import sb3  # gymnasium and, inside, torch: only for this command
+    from qdcli.run.planning.plan import default_run_name, seeds_from
+    from qdcli.run.planning.run_dir import prepare_run_dir
 
     sb3.check_available()
     cfg = opts.config_for("train")

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich import box
 from rich.console import Console
 from rich.table import Table
+from rich.text import Text
 
 from qdcli.config import (
     DEFAULT_CONFIG,
@@ -17,9 +20,13 @@ from qdcli.config import (
     ModuleConfig,
     Schedule,
     ScoreRule,
+    config_to_dict,
     dump_config,
     load_config,
+    override,
+    parse_set,
 )
+from qdcli.data import maps_dir
 from qdcli.errors import QdError
 
 config_app = typer.Typer(no_args_is_help=True, help="Inspect experiment configurations.")
@@ -79,68 +86,118 @@ def _score(score: ScoreRule) -> str:
     return " + ".join(terms).replace("+ -", "− ") or "0"
 
 
+TABLES = ("modules", "maps", "pretrain_maps", "methods")  # shown as tables of their own
+
+
+def settings(cfg: Config) -> dict[str, str]:
+    """Every other key of the resolved config by its dotted name (the `--set` key), in
+    the file's order: derived from the config's TOML form, so no key can be left out."""
+    rows: dict[str, str] = {}
+
+    def walk(prefix: str, node: object) -> None:
+        if isinstance(node, dict):
+            for key, value in node.items():
+                walk(f"{prefix}.{key}" if prefix else key, value)
+        elif isinstance(node, list) and node and all(isinstance(v, dict) for v in node):
+            rows[prefix] = f"{len(node)} tables (qd config show --toml)"
+        else:
+            rows[prefix] = _value(node)
+
+    walk("", {k: v for k, v in config_to_dict(cfg).items() if k not in TABLES})
+    return rows
+
+
+def _value(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return _num(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(_value(v) for v in value) + "]"
+    return str(value)
+
+
+def _table(title: str, columns: tuple[str, str]) -> Table:
+    """Two columns that fit any terminal: a name, and text that wraps between words
+    (a number is one word: it is never cut)."""
+    table = Table(title=title, title_justify="left", box=box.SIMPLE_HEAD, pad_edge=False)
+    table.add_column(columns[0], style="bold", no_wrap=True)
+    table.add_column(columns[1], overflow="fold")
+    return table
+
+
 def _kv_table(title: str, rows: dict[str, str]) -> Table:
-    table = Table(title=title, title_justify="left", show_header=False)
-    table.add_column("key", style="bold")
-    table.add_column("value")
+    table = _table(title, ("key", "value"))
     for key, value in rows.items():
         table.add_row(key, value)
     return table
 
 
+def _keyed(parts: list[tuple[str, str]]) -> Text:
+    """`key value; key value`, each key (its name in the TOML and in --set) in bold."""
+    text = Text()
+    for i, (key, value) in enumerate(parts):
+        if i:
+            text.append("; ")
+        text.append(key, style="bold")
+        text.append(f" {value}")
+    return text
+
+
+def short_path(path: str, cfg: Config) -> str:
+    """A WAD path as short as it can be said: a shipped map by its file name, a path
+    under the config's folder or the current one relative to it."""
+    roots = [maps_dir(), Path(str(cfg.source)).parent, Path.cwd()]
+    for root in roots:
+        if Path(path).is_relative_to(root):
+            return str(Path(path).relative_to(root))
+    return path
+
+
 def _modules_table(cfg: Config, names: tuple[str, ...]) -> Table:
-    table = Table(title="modules", title_justify="left")
-    for column in ("module", "sees", "grid", "features", "ignore", "reward", "pretrain map"):
-        table.add_column(column)
+    table = _table("modules (keys modules.<name>.<key>)", ("module", "grid, ignore, reward"))
     for name in names:
         module = cfg.modules[name]
         sees, shape, n_features = _grid(module, cfg.game.fov)
-        table.add_row(
-            name,
-            sees,
-            shape,
-            str(n_features),
-            _ignore(module),
-            _reward(module),
-            cfg.pretrain_maps[name],
-        )
+        parts = [
+            ("grid", f"{sees}: {shape} ({n_features} features)"),
+            ("ignore", _ignore(module)),
+            ("reward", _reward(module)),
+            ("pretrain map", cfg.pretrain_maps[name]),
+        ]
+        table.add_row(name, _keyed(parts))
     return table
 
 
 def _maps_table(cfg: Config, names: list[str]) -> Table:
-    table = Table(title="maps", title_justify="left")
-    for column in ("map", "wad", "timeout", "ends on", "score"):
-        table.add_column(column, no_wrap=True)
-    table.add_column("purpose")  # the one column that wraps
+    table = _table("maps (keys maps.<name>.<key>)", ("map", "wad, timeout, ends_on, score"))
     for name in names:
         m = cfg.maps[name]
         seconds = m.timeout / TICS_PER_SECOND
-        table.add_row(
-            name,
-            f"{m.wad}:{m.lump}",
-            f"{_num(m.timeout)} tics ({seconds:.0f} s)",
-            ", ".join(m.ends_on),
-            _score(m.score),
-            m.purpose,
-        )
+        parts = [
+            ("wad", f"{short_path(m.wad, cfg)}:{m.lump}"),
+            ("timeout", f"{_num(m.timeout)} tics ({seconds:.0f} s)"),
+            ("ends_on", ", ".join(m.ends_on)),
+            ("score", _score(m.score)),
+            ("purpose", m.purpose),
+        ]
+        table.add_row(name, _keyed(parts))
     return table
 
 
 def _methods_table(cfg: Config, methods: list[MethodConfig]) -> Table:
-    table = Table(title="methods", title_justify="left")
-    for column in ("method", "maps", "episodes/map", "steps", "alpha", "epsilon", "bias"):
-        table.add_column(column)
+    table = _table("methods (keys methods.<name>.<key>)", ("method", "steps, schedules, maps"))
     for m in methods:
-        maps = ", ".join(m.maps) if m.maps else "each module's pretrain map"
-        table.add_row(
-            m.name,
-            maps,
-            str(m.episodes_per_map),
-            _num(m.steps),
-            _schedule(m.alpha),
-            _schedule(m.epsilon),
-            "on" if m.bias else "off",
-        )
+        parts = [
+            ("steps", _num(m.steps)),
+            ("alpha", _schedule(m.alpha)),
+            ("epsilon", _schedule(m.epsilon)),
+            ("bias", "on" if m.bias else "off"),
+            ("maps", ", ".join(m.maps) if m.maps else "each module's pretrain map"),
+        ]
+        if m.episodes_per_map:
+            parts.append(("episodes_per_map", str(m.episodes_per_map)))
+        table.add_row(m.name, _keyed(parts))
     return table
 
 
@@ -155,32 +212,8 @@ def render(cfg: Config, console: Console, method: str | None = None) -> None:
     """Print the config as tables: everything, or one method and what it uses."""
     if method is not None and method not in cfg.methods:
         raise QdError(f"unknown method {method!r} (known: {', '.join(cfg.methods)})")
-    g, e = cfg.game, cfg.evaluation
-    console.print(f"[bold]{cfg.source}[/bold]")
-    console.print(
-        _kv_table(
-            "run",
-            {"seeds": str(cfg.seeds), "checkpoint every": f"{_num(cfg.checkpoint_every)} steps"},
-        )
-    )
-    console.print(
-        _kv_table(
-            "game",
-            {
-                "actions": ", ".join(g.actions),
-                "frameskip": f"{g.frameskip} tics/step",
-                "resolution": g.resolution,
-                "episode start time": f"{g.episode_start_time} tics",
-                "fov": f"{_num(g.fov)}°",
-            },
-        )
-    )
-    console.print(
-        _kv_table(
-            "agent",
-            {"gamma": _num(cfg.agent.gamma), "initial weight": _num(cfg.agent.init_weight)},
-        )
-    )
+    console.print(str(cfg.source), style="bold", markup=False)
+    console.print(_kv_table("settings (the --set keys)", settings(cfg)))
     if method is None:
         methods = list(cfg.methods.values())
         map_names = list(cfg.maps)
@@ -190,18 +223,6 @@ def render(cfg: Config, console: Console, method: str | None = None) -> None:
     console.print(_methods_table(cfg, methods))
     console.print(_modules_table(cfg, tuple(cfg.modules)))
     console.print(_maps_table(cfg, map_names))
-    console.print(
-        _kv_table(
-            "evaluation",
-            {
-                "map": e.map,
-                "every": f"{_num(e.every)} steps (and before training)",
-                "episodes": _num(e.episodes),
-                "epsilon": _num(e.epsilon) + (" (greedy)" if e.epsilon == 0 else ""),
-                "pretrained-only episodes": _num(e.pretrained_only_episodes),
-            },
-        )
-    )
 
 
 @config_app.command("show")
@@ -216,12 +237,25 @@ def show(
     as_toml: Annotated[
         bool, typer.Option("--toml", help="Print the resolved config as TOML instead.")
     ] = False,
+    sets: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            metavar="KEY=VALUE",
+            help="Preview a change as a run would take it, e.g. --set agent.gamma=0.95. "
+            "Repeatable.",
+            show_default=False,
+        ),
+    ] = None,
 ) -> None:
-    """Print the resolved configuration (base files merged, every default filled in)."""
+    """Print the resolved configuration (base files merged, every default filled in),
+    every setting by its dotted `--set` key."""
     cfg = load_config(config)
+    if sets:
+        cfg = override(cfg, parse_set(sets), origin="--set")
     if as_toml:
         typer.echo(dump_config(cfg), nl=False)
         return
     # Wide enough for the tables when piped or captured (rich falls back to 80 columns).
-    console = Console(width=None if sys.stdout.isatty() else 160)
+    console = Console(width=None if sys.stdout.isatty() else 120)
     render(cfg, console, method)

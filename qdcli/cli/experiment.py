@@ -8,19 +8,17 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.console import Console
-from rich.table import Table
 
-from qdcli.cli.launch import PlanRow, console, print_plan, run_with_display
 from qdcli.cli.options import Options, resume_command, shared_options
+from qdcli.config import load_config
 from qdcli.errors import QdError
-from qdcli.run.bench.speed import training_speed
-from qdcli.run.planning.grid import Grid, Overrides, grid_run_dirs, grid_status, plan_grid, run_grid
-from qdcli.run.planning.plan import RunPlan
-from qdcli.run.workers.backends import check_backend
+
+if TYPE_CHECKING:  # the library is imported where a command runs: `qd -h` stays fast
+    from qdcli.run.planning.grid import Grid
+    from qdcli.run.planning.plan import RunPlan
 
 experiment_app = typer.Typer(
     no_args_is_help=True, help="Run a whole experiment grid (the experiment section of a config)."
@@ -46,6 +44,9 @@ def _grid(file: str, opts: Options, episodes: int | None) -> Grid:
     opts.check()
     if episodes is not None and episodes < 1:
         raise QdError(f"--episodes: must be >= 1, got {episodes}")
+    load_config(file)  # a wrong file is said before the heavy imports (numba, pandas)
+    from qdcli.run.planning.grid import Overrides, plan_grid
+
     return plan_grid(
         Path(file),
         opts.results,
@@ -61,7 +62,10 @@ def _grid(file: str, opts: Options, episodes: int | None) -> Grid:
     )
 
 
-def _plan_rows(grid: Grid) -> list[PlanRow]:
+def _plan_rows(grid: Grid) -> list:
+    from qdcli.cli.launch import PlanRow
+    from qdcli.run.planning.grid import grid_status
+
     rows = []
     for st in grid_status(grid):
         state = st.state
@@ -93,14 +97,19 @@ def run(
     Pretrain runs come before the finetune and evaluate runs that start from them;
     complete runs are skipped.
     """
-    check_backend(opts.backend, opts.address)
     grid = _grid(file, opts, episodes)
+    from qdcli.cli.launch import print_plan, run_with_display, say_measuring
+    from qdcli.run.bench.speed import training_speed
+    from qdcli.run.planning.grid import run_grid
+    from qdcli.run.workers.backends import check_backend
+
+    check_backend(opts.backend, opts.address)
     workers = opts.worker_count()
     print_plan(
         f"experiment {grid.experiment.name}: {grid.source} -> {grid.root}",
         _plan_rows(grid),
         workers=workers,
-        speed=training_speed(grid.runs[0].config, remeasure=opts.measure),
+        speed=training_speed(grid.runs[0].config, remeasure=opts.measure, say=say_measuring),
         eval_episode_steps=grid.experiment.eval_episode_steps,
         backend=opts.backend,
     )
@@ -118,6 +127,7 @@ def run(
             address=opts.address,
             resume_hint=hint,
             title=f"{grid.experiment.name}/{plan.run_dir.name}",
+            eval_cost=grid.experiment.eval_episode_steps,
         )
 
     run_grid(grid, run_one, resume=opts.resume, echo=typer.echo)
@@ -137,8 +147,11 @@ def run(
 
 
 def _plot_and_summarize(grid: Grid) -> None:
+    from rich.console import Console
+
     from qdcli.analysis import curve_figures
     from qdcli.analysis import summary as sm
+    from qdcli.run.planning.grid import grid_run_dirs
 
     dirs = grid_run_dirs(grid)
     out = grid.root / "figures"
@@ -172,11 +185,17 @@ def _findings(dirs: list[Path], out: Path) -> None:
 @experiment_app.command("status")
 @shared_options(*GRID_OPTIONS)
 def status(file: FileArg, episodes: GridEpisodesOpt = None, *, opts: Options) -> None:
-    """Per run of the grid: seeds done, running (a checkpoint, not finished), missing.
+    """Per run of the grid: seeds done, running (a checkpoint, not finished), missing;
+    steps done and the latest evaluation, from what the seeds have flushed.
     Give the same overrides as to `qd experiment run`."""
+    from rich.table import Table
+
+    from qdcli.cli.launch import console
+    from qdcli.run.planning.grid import grid_status, latest_evaluation
+
     grid = _grid(file, opts, episodes)
     t = Table(title=f"experiment {grid.experiment.name} in {grid.root}")
-    for col in ("run", "method", "state", "done", "running", "missing", "steps"):
+    for col in ("run", "method", "state", "done", "running", "missing", "steps", "eval"):
         t.add_column(col, justify="left" if col in ("run", "method", "state") else "right")
     for st in grid_status(grid):
         r = st.run
@@ -185,6 +204,7 @@ def status(file: FileArg, episodes: GridEpisodesOpt = None, *, opts: Options) ->
             if r.method == "evaluate"
             else (f"{st.steps_done:,}/{r.steps_per_seed * len(r.seeds):,}")
         )
+        latest = latest_evaluation(r.run_dir, list(r.seeds))
         t.add_row(
             r.name,
             r.method,
@@ -193,8 +213,13 @@ def status(file: FileArg, episodes: GridEpisodesOpt = None, *, opts: Options) ->
             str(st.count("running")),
             str(st.count("missing")),
             steps_txt,
+            "" if latest is None else f"{latest[0]:.1f}",
         )
     console().print(t)
+    typer.echo(
+        "eval: the mean score of the seeds' latest evaluations, as flushed to their logs "
+        "(live curves: tensorboard --logdir " + str(grid.root) + ")"
+    )
 
 
 def register(app: typer.Typer) -> None:

@@ -13,7 +13,6 @@ from qdcli.config import DEFAULT_CONFIG
 from qdcli.data import map_source_names
 from qdcli.errors import QdError
 from qdcli.world import map_build as maps
-from qdcli.world.engine import check_map
 
 maps_app = typer.Typer(no_args_is_help=True, help="Build, list, draw and check the maps.")
 
@@ -37,6 +36,8 @@ def build(
     ] = None,
 ) -> None:
     """Build every map from SRC/<name>.toml into OUT/<name>.wad and check it loads."""
+    from qdcli.world.engine import check_map  # vizdoom: only where a map is checked
+
     for path in maps.build_all(out, src_dir=src):
         check_map(path, maps.LUMP)
         typer.echo(f"built {path}")
@@ -128,5 +129,7 @@ def check(
     else:
         known = ", ".join(map_source_names(src))
         raise QdError(f"unknown map '{target}' (known: {known}, or a .wad path)")
+    from qdcli.world.engine import check_map
+
     check_map(path, maps.LUMP)
     typer.echo(f"ok {path}")

@@ -20,7 +20,6 @@ import typer
 from qdcli.config import DEFAULT_CONFIG, Config, load_config, override, parse_set
 from qdcli.data import config_names
 from qdcli.errors import QdError
-from qdcli.run.planning.plan import budget_overrides
 
 
 @dataclass(frozen=True)
@@ -140,8 +139,9 @@ OPTIONS: dict[str, _Declared] = {
             list[str] | None,
             typer.Option(
                 "--set",
-                help="KEY=VALUE: change one config value, validated like the file; a dotted "
-                "key and a TOML value, e.g. --set agent.gamma=0.95. Repeatable.",
+                metavar="KEY=VALUE",
+                help="Change one config value, validated like the file; a dotted key and a "
+                "TOML value, e.g. --set agent.gamma=0.95. Repeatable.",
                 show_default=False,
             ),
         ],
@@ -206,12 +206,15 @@ class Options:
         return parse_set(self.sets or [])
 
     def config_for(self, method: str | None) -> Config:
-        """The command's config: the file, then --set, then the budget flags."""
+        """The command's config: the file, then --set, then the budget flags. A wrong
+        file or value is said before the heavy imports (numba, pandas, the engine)."""
         self.check()
         cfg = load_config(self.config)
         changes = self.set_changes()
         if changes:
             cfg = override(cfg, changes, origin="--set")
+        from qdcli.run.planning.plan import budget_overrides
+
         budget = budget_overrides(
             method,
             steps=self.steps,

@@ -5,26 +5,16 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from qdcli.cli.launch import PlanRow, check, print_plan, run_with_display
 from qdcli.cli.options import TRAINING, Options, resume_command, shared_options
-from qdcli.config import Config
 from qdcli.errors import QdError
-from qdcli.run.bench.speed import training_speed
-from qdcli.run.folder.logs import read_run
-from qdcli.run.folder.run_toml import read_run_toml
-from qdcli.run.planning.evaluate_plan import EvaluateRequest, plan_evaluate
-from qdcli.run.planning.plan import (
-    RunPlan,
-    default_run_name,
-    plan_cost,
-    plan_training,
-    seeds_from,
-)
-from qdcli.run.workers.backends import check_backend
+
+if TYPE_CHECKING:  # the library is imported where a command runs: `qd -h` stays fast
+    from qdcli.config import Config
+    from qdcli.run.planning.plan import RunPlan
 
 
 def _eval_episode_steps(cfg: Config) -> int:
@@ -34,22 +24,31 @@ def _eval_episode_steps(cfg: Config) -> int:
 
 def _plan_and_run(plan: RunPlan, opts: Options) -> bool:
     """Print the plan; unless --dry-run, run it. Returns whether it ran."""
+    from qdcli.cli.launch import PlanRow, check, print_plan, run_with_display, say_measuring
+    from qdcli.run.bench.speed import training_speed
+    from qdcli.run.planning.plan import plan_cost
+    from qdcli.run.planning.run_dir import resume_state
+    from qdcli.run.workers.backends import check_backend
+
     cfg = plan.config
     check_backend(opts.backend, opts.address)
     check(plan, resume=opts.resume, hold=not opts.dry_run)
     workers = opts.worker_count()
-    state = "resume" if opts.resume else "new"
+    state = resume_state(plan) if opts.resume else "new"
     print_plan(
         f"{plan.method}: {plan.run_dir}",
         [PlanRow(plan.run_dir.name, plan.method, plan_cost(plan), state=state)],
         workers=workers,
-        speed=training_speed(cfg, remeasure=opts.measure),
+        speed=training_speed(cfg, remeasure=opts.measure, say=say_measuring),
         eval_episode_steps=_eval_episode_steps(cfg),
         backend=opts.backend,
     )
     if opts.dry_run:
         typer.echo("dry run: nothing written")
         return False
+    if state == "done":
+        typer.echo(f"run {plan.run_dir} is complete: every seed is done, nothing to resume")
+        return True
     hint = resume_command(["qd", *sys.argv[1:]], name=plan.run_dir.name, results=opts.results)
     run_with_display(
         plan,
@@ -58,6 +57,7 @@ def _plan_and_run(plan: RunPlan, opts: Options) -> bool:
         backend=opts.backend,
         address=opts.address,
         resume_hint=hint,
+        eval_cost=_eval_episode_steps(cfg),
     )
     return True
 
@@ -70,7 +70,9 @@ def _train(
     from_run: Path | None = None,
     name_suffix: str = "",
 ) -> None:
-    cfg = opts.config_for(method)
+    cfg = opts.config_for(method)  # a wrong config is said before the heavy imports
+    from qdcli.run.planning.plan import default_run_name, plan_training, seeds_from
+
     if opts.resume and not opts.name:
         raise QdError("--resume needs --name of the run to continue")
     run_dir = opts.results / (opts.name or default_run_name(method, name_suffix))
@@ -129,6 +131,8 @@ def finetune(
 
 
 def _check_pretrain_run(run_dir: Path) -> None:
+    from qdcli.run.folder.run_toml import read_run_toml
+
     method = read_run_toml(run_dir).method
     if method != "pretrain":
         raise QdError(f"--from {run_dir}: not a pretrain run (method {method!r})")
@@ -185,6 +189,9 @@ def evaluate(
     opts: Options,
 ) -> None:
     """Evaluate frozen weights (e.g. `--weights results/<pretrain run>` = pretrained only)."""
+    from qdcli.run.folder.logs import read_run
+    from qdcli.run.planning.evaluate_plan import EvaluateRequest, plan_evaluate
+
     cfg = opts.config_for(None)
     if opts.resume and not opts.name:
         raise QdError("--resume needs --name of the run to continue")

@@ -53,8 +53,14 @@ def machine_cores() -> list[int]:
     return list(_unpinned) if _unpinned is not None else available_cores()
 
 
+SLOTS_ENV = "QD_CORE_SLOTS"  # another folder of slots: qd runs that share no cores
+
+
 def core_slot_dir() -> Path:
-    return Path(tempfile.gettempdir()) / f"qd-core-slots-{os.getuid()}"
+    """`$QD_CORE_SLOTS`, else `<tmp>/qd-core-slots-<uid>` (the machine's): the test suite
+    gives each test a folder of its own, so that no test depends on what else runs."""
+    chosen = os.environ.get(SLOTS_ENV)
+    return Path(chosen) if chosen else Path(tempfile.gettempdir()) / f"qd-core-slots-{os.getuid()}"
 
 
 def claim_core(cores: Sequence[int] | None = None) -> tuple[int, int] | None:
