@@ -20,10 +20,12 @@ demo: setup
 	$(BIN)/qd maps show validation --out results/demo/validation-map.png
 	$(BIN)/qd experiment run experiments/quick.toml --results results/demo --resume
 
+# The suite on every core (pytest-xdist): the engine tests are separate processes, so
+# two run side by side; worksteal evens out the long ones at the end.
 test: setup
 	$(BIN)/ruff check qdcli tests
 	$(BIN)/lint-imports
-	$(BIN)/pytest
+	$(BIN)/pytest -n auto --dist worksteal
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -268,10 +268,16 @@ def test_two_runs_side_by_side_never_pin_to_the_same_core(tmp_path):
     env = {**os.environ, "TMPDIR": str(slots)}
     with running(qd_command(tmp_path, "a", "--seeds", "2", *LONG, "--workers", "2"), env=env) as a:
         wait_training(tmp_path / "a", [0, 1], a)
-        b = subprocess.run(
-            qd_command(tmp_path, "b", *TINY[:1], "2", *TINY[2:], "--workers", "2"),
-            env=env, capture_output=True, text=True, timeout=300,
-        )  # fmt: skip
+        # Stopped, the first run holds its core slots (flocks) but leaves the cores to the
+        # second: a CPU-bound run in a session of its own slows one beside it 6-8x here.
+        os.killpg(a.pid, signal.SIGSTOP)
+        try:
+            b = subprocess.run(
+                qd_command(tmp_path, "b", *TINY[:1], "2", *TINY[2:], "--workers", "2"),
+                env=env, capture_output=True, text=True, timeout=300,
+            )  # fmt: skip
+        finally:
+            os.killpg(a.pid, signal.SIGCONT)
         assert b.returncode == 0, b.stderr
         assert a.poll() is None, f"the first run stopped: {a.error_text()}"
     cores_a, cores_b = _cores(tmp_path / "a"), _cores(tmp_path / "b")

@@ -504,3 +504,27 @@ def load_config_actions() -> tuple[str, ...]:
     from qdcli.config import load_config
 
     return load_config(QUICK).game.actions
+
+
+@pytest.mark.engine
+def test_bootstrap_on_timeout_stops_one_step_before_the_timeout_and_learns_from_it(tmp_path):
+    """navigation_practice ends only by its timeout (2100 tics: 700 steps of 3 tics).
+    Terminal (the default): 700 steps, the last one's target its reward alone. Truncated:
+    699 steps, the last update bootstraps from the state the engine still gave."""
+    runs = {}
+    for flag in ("false", "true"):
+        runs[flag] = train(
+            tmp_path, flag, "--module", "exploration", "--seeds", "1", "--steps", "1500",
+            "--eval-every", "0", "--eval-episodes", "0", "--workers", "1",
+            "--set", f"agent.bootstrap_on_timeout={flag}", method="pretrain",
+        )  # fmt: skip
+    terminal, truncated = (frames(runs[f])[0] for f in ("false", "true"))
+    assert list(terminal.steps) == [700, 700, 100] and list(truncated.steps) == [699, 699, 102]
+    assert list(truncated.end_reason) == ["timeout", "timeout", "budget"]
+    assert list(terminal.end_reason) == ["timeout", "timeout", "budget"]
+    # The first step of each episode is the same (same engine seeds), the learning not.
+    w = {f: load_weights(runs[f] / "seed=0" / "weights.npz").modules["exploration"].weights
+         for f in runs}  # fmt: skip
+    assert not np.array_equal(w["false"], w["true"])
+    stored = tomllib.loads((runs["true"] / "run.toml").read_text())
+    assert stored["config"]["agent"]["bootstrap_on_timeout"] is True

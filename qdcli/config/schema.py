@@ -149,6 +149,11 @@ class AgentConfig:
     # the weights diverge (measured: |w| ~ 1e110 after 30k health steps).
     normalize_alpha: bool = True
     arbitrator: str = "q_decomposition"  # a name in qdcli.agent.arbitrators.ARBITRATORS
+    # A training episode cut by the map's timeout: false, the last step is terminal (no
+    # bootstrap: the thesis's reading); true, a truncation (Pardo et al. 2018): the episode
+    # stops one step before the engine's timeout, whose end gives no next state, after an
+    # ordinary update that bootstraps from that state.
+    bootstrap_on_timeout: bool = False
 
 
 @dataclass(frozen=True)

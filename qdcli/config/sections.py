@@ -41,12 +41,14 @@ def _game(t: _Table) -> GameConfig:
 
 
 def _agent(t: _Table) -> AgentConfig:
-    t.only("gamma", "init_weight", "normalize_alpha", "arbitrator")
+    t.only("gamma", "init_weight", "normalize_alpha", "arbitrator", "bootstrap_on_timeout")
     return AgentConfig(
         gamma=t.number("gamma", lo=0, hi=1),
         init_weight=t.number("init_weight"),
         normalize_alpha=t.boolean("normalize_alpha"),
         arbitrator=t.name("arbitrator"),  # checked against the registry (agent/arbitrators.py)
+        # a key added after runs were made: missing means the old behaviour (terminal)
+        bootstrap_on_timeout=t.boolean("bootstrap_on_timeout", default=False),
     )
 
 
@@ -107,9 +109,11 @@ def _reward(t: _Table, kinds: tuple[str, ...]) -> RewardConfig:
         if event in events:
             t.fail(event, "given twice (also by an older key: pickup, kill or shot)")
         events[event] = weight
+    # A zero weight is no term: dropped, so that `kills = 0` and no kills are one config.
+    order = sorted(events.items(), key=lambda i: EVENT_NAMES.index(i[0]))
     # Penalties are positive numbers that get subtracted: a negative one is a sign slip.
     return RewardConfig(
-        events={e: w for e, w in sorted(events.items(), key=lambda i: EVENT_NAMES.index(i[0]))},
+        events={e: w for e, w in order if w != 0.0},
         living=t.number("living", lo=0, default=d.living),
         circle_radius=t.number("circle_radius", lo=0, default=d.circle_radius),
         circle_scale=t.number("circle_scale", above=0, default=d.circle_scale),

@@ -57,6 +57,7 @@ def config_to_dict(cfg: Config) -> dict[str, Any]:
             "init_weight": cfg.agent.init_weight,
             "normalize_alpha": cfg.agent.normalize_alpha,
             "arbitrator": cfg.agent.arbitrator,
+            "bootstrap_on_timeout": cfg.agent.bootstrap_on_timeout,
         },
         "modules": {
             name: {

@@ -43,10 +43,17 @@ class RunToml:
     def method(self) -> str | None:
         return self.run.get("method")
 
+    @property
+    def comparable_config(self) -> dict[str, Any]:
+        """[config] as today's code reads it, in stored form: a key added since the run
+        was written takes its default (what the run did then), a renamed one its new
+        name, so that an upgrade alone never makes a run another config's."""
+        return stored_form(self.config) if self.config is not None else self.stored_config
+
     def config_differs(self, cfg: Config) -> bool:
         """Whether `cfg` is not the config this run was made with (exact comparison of
-        the stored form, the experiment section included)."""
-        return self.stored_config != stored_form(cfg)
+        the comparable form, the experiment section included)."""
+        return self.comparable_config != stored_form(cfg)
 
 
 def has_run_toml(run_dir: Path) -> bool:

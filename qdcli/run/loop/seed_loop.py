@@ -95,6 +95,7 @@ class _Seed:
         self.phase: Phase | None = None  # the phase running (progress of late evaluations)
         self.rates: schedules.RateTable | None = None  # its α and ε by step
         self.curves: LiveCurves | None = None  # TensorBoard scalars while it runs
+        self._truncates = self.cfg.agent.bootstrap_on_timeout
 
     # -- sessions ----------------------------------------------------------------------
 
@@ -289,6 +290,8 @@ class _Seed:
         step_state, step, arrays = session.step_state, engine_step, steps.arrays
         phase_step, offset = st.phase_step, st.total_step - st.phase_step
         stop = _next_stop(phase_step, offset, every, phase_steps)
+        truncating = self._truncates and session.map.timeout > 0
+        truncate_at = step_start + _steps_before_timeout(session) if truncating else None
         while True:
             state = step_state(a)
             phase_step += 1
@@ -305,6 +308,8 @@ class _Seed:
                 if a < 0:
                     steps.check(a)  # raises unless END: out of shells
                     end_reason = "no_ammo"
+                elif phase_step == truncate_at:  # bootstrapped above; the timeout is next
+                    end_reason, a = "timeout", TRUNCATED
             if a < 0 or phase_step >= stop:
                 st.phase_step, st.total_step = phase_step, phase_step + offset
                 if every > 0 and phase_step % every == 0 and phase_step < phase_steps:
@@ -315,7 +320,7 @@ class _Seed:
                 if st.total_step % 500 == 0:
                     self._report(st, phase=phase)
                 stop = _next_stop(phase_step, offset, every, phase_steps)
-        steps.close(ended=a == END)
+        steps.close(ended=a in (END, TRUNCATED))
         tally = EpisodeTally.of(steps.tally())
         returns = agent.episode_returns()
         row = {
@@ -456,6 +461,16 @@ def run_seed(
         run_evaluation(task, progress, session_factory=session_factory)
     else:
         _Seed(task, progress, session_factory).run()
+
+
+TRUNCATED = END - 1  # the loop's own end of an episode: one step before the timeout
+
+
+def _steps_before_timeout(session: GameSession) -> int:
+    """The learning steps of an episode that the map's timeout ends, less one: the engine
+    ends the episode at `timeout` tics after its start (docs/engine.md), so the step
+    that reaches it has no next state, and a truncating episode stops just before it."""
+    return -(-session.map.timeout // session.frameskip) - 1
 
 
 def _next_stop(phase_step: int, offset: int, every: int, phase_steps: int) -> int:

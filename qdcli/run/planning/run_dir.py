@@ -54,7 +54,7 @@ def run_difference(stored: RunToml, plan: RunPlan) -> str | None:
             was, now = str(Path(was).resolve()), str(Path(now).resolve())
         if was != now:
             return f"{key} (run: {was!r}, now: {now!r})"
-    found = _first_difference(stored.stored_config, stored_form(plan.config))
+    found = _first_difference(stored.comparable_config, stored_form(plan.config))
     return f"config {found}" if found else None
 
 
