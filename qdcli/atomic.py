@@ -1,7 +1,12 @@
-"""Writing files so that a crash or a concurrent reader never sees half of one."""
+"""Writing files so that a crash or a concurrent reader never sees half of one, and never
+through a symbolic link: a results folder may be shared, and a link planted in a run
+folder (`events.log -> ~/.bashrc`) must not make qd write to its target. Replaced files
+are renamed into place (a rename replaces a link, never follows it); the few files qd
+appends to or locks are opened with O_NOFOLLOW."""
 
 from __future__ import annotations
 
+import errno
 import os
 import tempfile
 from pathlib import Path
@@ -50,3 +55,22 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def open_no_follow(path: str | os.PathLike, flags: int, mode: int = 0o644) -> int:
+    """`os.open` that refuses a symbolic link at `path` (OSError ELOOP, "not followed")."""
+    try:
+        return os.open(path, flags | os.O_NOFOLLOW | os.O_CLOEXEC, mode)
+    except OSError as err:
+        if err.errno == errno.ELOOP:  # O_NOFOLLOW's answer for a link
+            raise OSError(errno.ELOOP, "a symbolic link, not followed", str(path)) from None
+        raise
+
+
+def append_line(path: str | os.PathLike, line: str) -> None:
+    """Append `line` and a newline to `path` (created if missing), never through a link."""
+    fd = open_no_follow(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT)
+    try:
+        os.write(fd, (line + "\n").encode())
+    finally:
+        os.close(fd)

@@ -33,7 +33,7 @@ import numpy as np
 from qdcli.agent.modules import StepEvents, explorer_module
 from qdcli.config import Config
 from qdcli.errors import QdError
-from qdcli.run.folder.logs import EPISODES, EVALS, log_path, seed_dir, write_log
+from qdcli.run.folder.logs import EPISODES, EVALS, log_path, make_seed_dir, write_log
 from qdcli.run.loop.episode import EpisodeTally
 from qdcli.run.planning.plan import RunPlan
 
@@ -117,7 +117,7 @@ def run_baseline_seed(task: BaselineTask) -> None:
     torch.set_num_threads(1)  # one core per seed, and torch's CPU reductions in one order
     cfg = task.config
     steps, every = cfg.methods["train"].steps, cfg.evaluation.every
-    seed_dir(task.run_dir, task.seed).mkdir(parents=True, exist_ok=True)
+    make_seed_dir(task.run_dir, task.seed)
     recorder = _EpisodeRecorder(DoomEnv(task.map, config=cfg, obs_type=task.obs_type), task)
     eval_env = DoomEnv(cfg.evaluation.map, config=cfg, obs_type=task.obs_type)
     try:

@@ -2,7 +2,8 @@
 
 One line per event a reader of a run should know about but that is not a log row: an
 engine crash and restart, a resume from a checkpoint (where, on which host and core), a
-dead worker, a task running unpinned. Lines are "<local time> <text>", appended.
+dead worker, a task running unpinned. Lines are "<local time> <text>", appended (never
+through a link planted as events.log: atomic.append_line).
 """
 
 from __future__ import annotations
@@ -10,14 +11,15 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from qdcli.atomic import append_line
+
 EVENTS_FILE = "events.log"
 
 
 def append_event(seed_folder: Path, text: str) -> None:
     """Append one timestamped line (creating the seed folder if needed)."""
     seed_folder.mkdir(parents=True, exist_ok=True)
-    with open(seed_folder / EVENTS_FILE, "a") as f:
-        f.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {text}\n")
+    append_line(seed_folder / EVENTS_FILE, f"{time.strftime('%Y-%m-%d %H:%M:%S')} {text}")
 
 
 def read_events(seed_folder: Path) -> list[str]:

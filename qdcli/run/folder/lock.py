@@ -12,6 +12,7 @@ commands open the run.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import os
 import shlex
@@ -19,6 +20,7 @@ import socket
 import time
 from pathlib import Path
 
+from qdcli.atomic import open_no_follow
 from qdcli.errors import QdError
 
 LOCK_NAME = "run.lock"
@@ -33,9 +35,11 @@ def hold_run_lock(run_dir: Path, argv: list[str]) -> None:
         return
     path = Path(run_dir) / LOCK_NAME
     try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        # Never through a link: a planted `run.lock -> target` would be truncated below.
+        fd = open_no_follow(path, os.O_RDWR | os.O_CREAT)
     except OSError as err:
-        raise QdError(f"{run_dir}: cannot write to the run folder ({err.strerror})") from None
+        where = path if err.errno == errno.ELOOP else run_dir
+        raise QdError(f"{where}: cannot write to the run folder ({err.strerror})") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:

@@ -94,6 +94,16 @@ def seed_dir(run_dir: Path, seed: int) -> Path:
     return Path(run_dir) / f"seed={seed}"
 
 
+def make_seed_dir(run_dir: Path, seed: int) -> Path:
+    """Seed k's folder, created if missing; a symbolic link planted in its place is
+    refused, since every file of the seed would be written into the link's target."""
+    folder = seed_dir(run_dir, seed)
+    if folder.is_symlink():
+        raise QdError(f"{folder}: a symbolic link, not a seed folder; qd writes only into its own")
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
 def log_path(run_dir: Path, seed: int, table: str) -> Path:
     return seed_dir(run_dir, seed) / f"{table}.parquet"
 

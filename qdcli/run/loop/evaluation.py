@@ -17,7 +17,7 @@ from qdcli.agent.build import weights_file_agent
 from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.modules import Module
-from qdcli.run.folder.logs import EVALS, log_path, write_log
+from qdcli.run.folder.logs import EVALS, log_path, make_seed_dir, write_log
 from qdcli.run.loop.compiled_steps import CompiledSteps
 from qdcli.run.loop.episode import play_episode
 from qdcli.run.loop.progress import Progress, ProgressFn
@@ -136,6 +136,7 @@ def run_evaluation(
             record_dir=task.record_dir,
             on_episode=report,
         )
+    make_seed_dir(task.run_dir, task.seed)
     write_log(out, rows, EVALS)
     progress(
         Progress(

@@ -31,7 +31,15 @@ from qdcli.run.folder.checkpoint import (
     save_checkpoint,
 )
 from qdcli.run.folder.event_log import append_event
-from qdcli.run.folder.logs import EPISODES, EVALS, log_path, read_log, seed_dir, write_log
+from qdcli.run.folder.logs import (
+    EPISODES,
+    EVALS,
+    log_path,
+    make_seed_dir,
+    read_log,
+    seed_dir,
+    write_log,
+)
 from qdcli.run.loop.compiled_steps import CompiledSteps, engine_step
 from qdcli.run.loop.episode import EpisodeTally
 from qdcli.run.loop.eval_pool import EvalPool, evaluate_point
@@ -145,7 +153,7 @@ class _Seed:
     # -- the run -----------------------------------------------------------------------
 
     def run(self) -> None:
-        self.dir.mkdir(parents=True, exist_ok=True)
+        make_seed_dir(self.task.run_dir, self.task.seed)
         if self.task.eval_workers and self.task.eval_episodes > 0:
             self.evals = EvalPool(self.task.eval_workers)
             append_event(self.dir, f"evaluations on {self.task.eval_workers} spare worker(s)")

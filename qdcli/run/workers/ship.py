@@ -23,13 +23,13 @@ import os
 import shutil
 import socket
 import tempfile
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import replace
 from pathlib import Path
 
 from qdcli.atomic import write_bytes
 from qdcli.run.folder.checkpoint import FILE_NAME
+from qdcli.run.folder.event_log import append_event
 from qdcli.run.folder.logs import seed_dir
 from qdcli.run.loop.tasks import EvalTask, SeedTask
 
@@ -135,9 +135,7 @@ def staged(
         seed_folder = seed_dir(local.run_dir, task.seed)
         seed_folder.mkdir(parents=True)
         write_files(seed_folder, start_files)
-        with open(seed_folder / "events.log", "a") as f:
-            when = time.strftime("%Y-%m-%d %H:%M:%S")
-            f.write(f"{when} staging on {socket.gethostname()} in {folder}\n")
+        append_event(seed_folder, f"staging on {socket.gethostname()} in {folder}")
         yield local, _ShipOnCheckpoint(seed_folder, ship, progress)
     finally:
         shutil.rmtree(folder, ignore_errors=True)

@@ -1,0 +1,68 @@
+"""Hostile files and names (issue 22), engine-free: links planted in a run folder are
+never written through, names never leave --results, a hostile file is one line."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from qdcli.atomic import append_line, write_bytes
+from qdcli.errors import QdError
+from qdcli.run.folder.event_log import append_event
+from qdcli.run.folder.lock import hold_run_lock, release_run_lock
+from qdcli.run.folder.logs import make_seed_dir
+
+
+@pytest.fixture
+def outside(tmp_path) -> Path:
+    """A file outside the run folder that links will point at."""
+    target = tmp_path / "outside.txt"
+    target.write_text("precious\n")
+    return target
+
+
+def test_a_linked_run_lock_is_refused_and_its_target_untouched(tmp_path, outside):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run.lock").symlink_to(outside)
+    with pytest.raises(QdError, match="run.lock: cannot write to the run folder"):
+        hold_run_lock(run, ["qd"])
+    release_run_lock(run)
+    assert outside.read_text() == "precious\n"
+
+
+def test_a_linked_events_log_is_refused_and_its_target_untouched(tmp_path, outside):
+    seed = tmp_path / "seed=0"
+    seed.mkdir()
+    (seed / "events.log").symlink_to(outside)
+    with pytest.raises(OSError, match="symbolic link"):
+        append_event(seed, "resuming from checkpoint")
+    assert outside.read_text() == "precious\n"
+
+
+def test_append_line_appends_to_a_plain_file(tmp_path):
+    path = tmp_path / "log"
+    append_line(path, "a")
+    append_line(path, "b")
+    assert path.read_text() == "a\nb\n"
+
+
+def test_a_replaced_file_replaces_a_link_not_its_target(tmp_path, outside):
+    link = tmp_path / "episodes.parquet"
+    link.symlink_to(outside)
+    write_bytes(link, b"new")
+    assert not link.is_symlink() and link.read_bytes() == b"new"
+    assert outside.read_text() == "precious\n"
+
+
+def test_a_linked_seed_folder_is_refused(tmp_path):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "seed=0").symlink_to(elsewhere)
+    with pytest.raises(QdError, match="a symbolic link, not a seed folder"):
+        make_seed_dir(tmp_path / "run", 0)
+    assert make_seed_dir(tmp_path / "run", 1).is_dir()
+    assert os.listdir(elsewhere) == []
