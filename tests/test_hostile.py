@@ -66,3 +66,41 @@ def test_a_linked_seed_folder_is_refused(tmp_path):
         make_seed_dir(tmp_path / "run", 0)
     assert make_seed_dir(tmp_path / "run", 1).is_dir()
     assert os.listdir(elsewhere) == []
+
+
+@pytest.mark.parametrize("name", ["../escape", "/abs/path", "a/b", ".", "..", ".hidden", "x" * 201])
+def test_name_must_be_one_folder_name(tmp_path, name):
+    from qdcli.cli.options import Options
+
+    with pytest.raises(QdError, match="--name: must be one folder name"):
+        Options(name=name, results=tmp_path).check()
+    assert os.listdir(tmp_path) == []
+
+
+def test_a_plain_name_passes():
+    from qdcli.cli.options import Options
+
+    Options(name="run-1.b_2").check()
+
+
+def test_init_refuses_a_dangling_link_and_writes_nothing(tmp_path):
+    from qdcli.data import write_copies
+
+    (tmp_path / "experiments").mkdir()
+    (tmp_path / "experiments" / "quick.toml").symlink_to(tmp_path / "created-outside.toml")
+    with pytest.raises(QdError, match="quick.toml already exists"):
+        write_copies(tmp_path)
+    assert not (tmp_path / "created-outside.toml").exists()
+    assert not (tmp_path / "maps").exists()
+
+
+def test_init_refuses_a_linked_maps_folder(tmp_path):
+    from qdcli.data import write_copies
+
+    target = tmp_path / "target"
+    target.mkdir()
+    (tmp_path / "dest").mkdir()
+    (tmp_path / "dest" / "maps").symlink_to(target)
+    with pytest.raises(QdError, match="maps: a symbolic link"):
+        write_copies(tmp_path / "dest")
+    assert os.listdir(target) == []

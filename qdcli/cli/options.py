@@ -17,7 +17,14 @@ from typing import Annotated, Any
 
 import typer
 
-from qdcli.config import DEFAULT_CONFIG, Config, load_config, override, parse_set
+from qdcli.config import (
+    DEFAULT_CONFIG,
+    Config,
+    is_run_name,
+    load_config,
+    override,
+    parse_set,
+)
 from qdcli.data import config_names
 from qdcli.errors import QdError
 from qdcli.run.planning.plan import budget_overrides
@@ -201,6 +208,10 @@ class Options:
             if value is not None and value < lo:
                 why = f"; {meaning}" if meaning else ""
                 raise QdError(f"{flag}: must be >= {lo}, got {value}{why}")
+        if self.name is not None and not is_run_name(self.name):
+            raise QdError(
+                f"--name: must be one folder name (letters, digits, _ . -; no /), got {self.name!r}"
+            )
 
     def set_changes(self) -> dict[str, object]:
         return parse_set(self.sets or [])

@@ -22,6 +22,7 @@ from qdcli.config.checking import (  # noqa: F401
 from qdcli.config.experiment_grid import (  # noqa: F401
     EXPERIMENT_METHODS,
     FINETUNE_METHODS,
+    is_run_name,
 )
 from qdcli.config.overrides import (  # noqa: F401
     parse_set,

@@ -22,9 +22,16 @@ _UNSETTABLE = {"experiment": "the grid is not a run's setting", "meta": "provena
 _RUN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 
+def is_run_name(text: str) -> bool:
+    """Whether `text` is one folder name for a run: no `/`, not `.` or `..`, no leading
+    dot or dash (a run folder is always inside its results folder), at most 200
+    characters (file systems allow 255 bytes; a run's temporary files add to it)."""
+    return len(text) <= 200 and bool(_RUN_NAME.fullmatch(text))
+
+
 def _run_name(t: _Table, name: str, what: str) -> str:
     value = t.string(name)
-    if not _RUN_NAME.fullmatch(value):
+    if not is_run_name(value):
         t.fail(name, f"must be a {what} (letters, digits, _ . -), got {value!r}")
     return value
 

@@ -9,6 +9,7 @@ through these functions (importlib.resources), never relative to a source file.
 
 from __future__ import annotations
 
+import os
 from importlib.resources import files
 from pathlib import Path
 
@@ -71,17 +72,25 @@ def _shipped_files() -> list[tuple[Path, str]]:
 def write_copies(dest: Path) -> list[Path]:
     """Copy the shipped configs and maps to dest/experiments/ and dest/maps/ (the same
     layout, so the copied configs' `../maps/` paths find the copied maps). Refuses,
-    before writing anything, when any of those files exists. Returns the files written."""
+    before writing anything, when any of those files exists, or is a link (even a
+    dangling one), or `experiments/` or `maps/` is a link: a copy writes only inside
+    DEST. Returns the files written."""
     dest = Path(dest)
     plan = [(src, dest / rel) for src, rel in _shipped_files()]
-    taken = [to for _, to in plan if to.exists()]
+    for folder in ("experiments", "maps"):
+        if (dest / folder).is_symlink():
+            raise QdError(f"{dest / folder}: a symbolic link; qd init writes only real folders")
+    taken = [to for _, to in plan if to.exists() or to.is_symlink()]
     if taken:
         more = f" (and {len(taken) - 1} more)" if len(taken) > 1 else ""
         raise QdError(f"{taken[0]} already exists{more}; qd init never overwrites a file")
     try:
         for src, to in plan:
             to.parent.mkdir(parents=True, exist_ok=True)
-            to.write_bytes(src.read_bytes())
+            # O_EXCL: a link planted between the check and the write is not followed.
+            fd = os.open(to, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
+            with os.fdopen(fd, "wb") as f:
+                f.write(src.read_bytes())
     except OSError as err:
-        raise QdError(f"{dest}: cannot write ({err.strerror})") from None
+        raise QdError(f"{err.filename or dest}: cannot write ({err.strerror})") from None
     return [to for _, to in plan]
