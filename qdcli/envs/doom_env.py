@@ -35,6 +35,7 @@ import numpy as np
 
 from qdcli.agent.modules import build_modules, step_events
 from qdcli.config import DEFAULT_CONFIG, Config, load_config
+from qdcli.envs.arguments import discrete_action, flag, reset_episode, reset_seed
 from qdcli.errors import QdError
 from qdcli.observation import Observation
 from qdcli.world.session import GameSession, episode_seed, ray_spec
@@ -66,8 +67,10 @@ class DoomEnv(gym.Env):
         bias: bool = False,
         render_mode: str | None = None,
     ) -> None:
+        self._closed = False
         cfg = resolve_config(config)
-        if map_name not in cfg.maps:
+        bias = flag(bias, "bias")
+        if not isinstance(map_name, str) or map_name not in cfg.maps:
             raise QdError(f"unknown map {map_name!r} (configured: {', '.join(cfg.maps)})")
         if obs_type not in OBS_TYPES:
             raise QdError(f"obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
@@ -109,14 +112,16 @@ class DoomEnv(gym.Env):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
+        self._check_open("reset")
+        seed = reset_seed(seed)
+        chosen = reset_episode(options)
         super().reset(seed=seed)
-        options = options or {}
         if seed is not None or self._run_seed is None:
             # Unseeded first reset: a run seed from Gymnasium's own (entropy-seeded) RNG.
-            self._run_seed = int(seed) if seed is not None else int(self.np_random.integers(2**31))
+            self._run_seed = seed if seed is not None else int(self.np_random.integers(2**31))
             self._episode = 0
-        if "episode" in options:
-            stream, index = str(options.get("stream", "train")), int(options["episode"])
+        if chosen is not None:
+            stream, index = chosen
         else:
             stream, index = "train", self._episode
             self._episode += 1
@@ -131,11 +136,10 @@ class DoomEnv(gym.Env):
         return self._observation(flat), info
 
     def step(self, action) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        self._check_open("step")
         if self._obs is None or self._obs.done:
             raise QdError("step() called before reset() or after the episode ended")
-        a = int(action)
-        if not self.action_space.contains(a):
-            raise QdError(f"action must be in 0..{self.action_space.n - 1}, got {action!r}")
+        a = discrete_action(action, int(self.action_space.n))
         prev = self._obs
         obs = self.session.step(a)
         ev = step_events(prev, obs)
@@ -155,7 +159,14 @@ class DoomEnv(gym.Env):
         return self._frame.copy() if self._frame is not None else self._blank()
 
     def close(self) -> None:
-        self.session.close()
+        session = getattr(self, "session", None)  # None: __init__ refused its arguments
+        if not self._closed and session is not None:  # Gymnasium allows close() twice
+            session.close()
+        self._closed = True
+
+    def _check_open(self, call: str) -> None:
+        if self._closed:
+            raise QdError(f"{call}() called after close(); make a new env")
 
     # -- helpers ----------------------------------------------------------------------
 

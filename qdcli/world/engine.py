@@ -23,7 +23,7 @@ import vizdoom
 from qdcli import config, observation
 from qdcli.errors import QdError
 from qdcli.world.decorate import SHOT_COUNTER_SLOT
-from qdcli.world.engine_guard import guard_engines
+from qdcli.world.engine_guard import engine_start, guard_engines
 from qdcli.world.wad import check_map_lump
 
 SHOTS_VARIABLE = f"AMMO{SHOT_COUNTER_SLOT}"
@@ -153,7 +153,8 @@ def create_game(
         game.set_seed(seed)
     if core is not None:
         os.sched_setaffinity(0, {core})
-    game.init()
+    with engine_start():  # the owner's mark reaches the engine's environment only
+        game.init()
     return game
 
 
@@ -251,5 +252,6 @@ def create_replay_game(
     or game variables: a replay only reads the demo's inputs (docs/engine.md "Recording").
     """
     game = _headless_game(wad, lump, resolution, vizdoom.ScreenFormat.RGB24, hud=hud)
-    game.init()
+    with engine_start():
+        game.init()
     return game

@@ -3,12 +3,15 @@
 A ViZDoom engine is a child process that vizdoom's C++ code starts; it ignores
 SIGTERM and keeps running, reparented to init, when its owner dies
 (docs/engine.md "Failure modes"). So every engine carries its owner's pid in its
-environment (`QD_ENGINE_OWNER`), and:
+environment (`QD_ENGINE_OWNER`), set in `os.environ` only while `engine_start()` lets
+vizdoom start it (`DoomGame.init()`), then removed: any other child of the owner (the
+user's own, in a Gymnasium env's process) never carries the mark, so is never killed.
 
-- `guard_engines()`, called before every engine start, gives the calling process one
-  watchdog: a small process blocked reading a pipe whose write end only the owner
-  holds. When the owner dies, however it dies (SIGKILL included), the kernel closes
-  that end, the read returns, and the watchdog SIGKILLs the owner's engines and exits.
+- `guard_engines()`, called before every engine start (`engine_start`), gives the
+  calling process one watchdog: a small process blocked reading a pipe whose write end
+  only the owner holds. When the owner dies, however it dies (SIGKILL included), the
+  kernel closes that end, the read returns, and the watchdog SIGKILLs the owner's
+  engines and exits.
   It ignores SIGINT/SIGTERM/SIGHUP, so it lives exactly as long as its owner.
 - `reap_orphan_engines()` does the same for every dead owner of this user on this
   machine: a backstop for a watchdog that was itself killed.
@@ -25,6 +28,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 OWNER_ENV = "QD_ENGINE_OWNER"
@@ -56,7 +60,22 @@ def guard_engines() -> None:
         with contextlib.suppress(OSError):
             os.close(_guard_fd)
     _guarded_pid, _guard_fd = pid, write_end
-    os.environ[OWNER_ENV] = str(pid)
+
+
+@contextlib.contextmanager
+def engine_start() -> Iterator[None]:
+    """Around the call that starts an engine process (`game.init()`): the owner's mark in
+    the environment the engine inherits, and only there. Guards first (idempotent)."""
+    guard_engines()
+    before = os.environ.get(OWNER_ENV)
+    os.environ[OWNER_ENV] = str(os.getpid())
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(OWNER_ENV, None)
+        else:  # a caller's own value (a test's), as it was
+            os.environ[OWNER_ENV] = before
 
 
 def _owner_of(pid: str) -> int | None:
