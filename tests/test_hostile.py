@@ -104,3 +104,50 @@ def test_init_refuses_a_linked_maps_folder(tmp_path):
     with pytest.raises(QdError, match="maps: a symbolic link"):
         write_copies(tmp_path / "dest")
     assert os.listdir(target) == []
+
+
+def _npz_with_entry(path: Path, name: str, shape: tuple[int, ...], data: bytes = b"") -> None:
+    """An .npz whose entry `name` declares float64 `shape` but holds only `data`."""
+    import io
+    import json
+    import zipfile
+
+    import numpy as np
+
+    def npy(header_shape, dtype, payload):
+        buf = io.BytesIO()
+        np.lib.format.write_array_header_1_0(
+            buf, {"descr": np.dtype(dtype).str, "fortran_order": False, "shape": header_shape}
+        )
+        return buf.getvalue() + payload
+
+    text = json.dumps({"format": "qd-weights/1", "actions": ["A"], "modules": []}).encode()
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("header.npy", npy((len(text),), np.uint8, text))
+        zf.writestr(f"{name}.npy", npy(shape, np.float64, data))
+
+
+def test_an_archive_entry_declaring_gigabytes_is_refused_before_its_data_is_read(tmp_path):
+    import tracemalloc
+
+    from qdcli.agent.weights import load_weights
+
+    path = tmp_path / "weights.npz"
+    _npz_with_entry(path, "w_ammo", (6, 45_000_000), b"\0" * 4096)
+    tracemalloc.start()
+    with pytest.raises(QdError, match=r"entry 'w_ammo.npy': shape \[6, 45000000\] of float64 is "
+                                      r"2,160,000,000 bytes, more than"):  # fmt: skip
+        load_weights(path)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 20 * 2**20
+
+
+def test_a_truncated_archive_entry_is_one_line(tmp_path):
+    from qdcli.agent.weights import load_weights
+
+    path = tmp_path / "weights.npz"
+    _npz_with_entry(path, "w_ammo", (6, 100), b"\0" * 80)
+    with pytest.raises(QdError, match=r"weights.npz: corrupt weights file \(") as err:
+        load_weights(path)
+    assert "\n" not in str(err.value)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -85,33 +86,85 @@ def archive_bytes(header: dict, arrays: dict[str, np.ndarray]) -> bytes:
     return buf.getvalue()
 
 
+MAX_ENTRY_BYTES = 256 * 2**20
+"""The most data one archive entry may declare. A qd agent's largest array is one
+module's (actions x features) float64 matrix: the thesis's 6 x 72 is 3.4 kB, and even a
+grid of a million features with 32 actions is 256 MB. An entry declaring more is not
+one of ours; a deflated `.npz` can declare gigabytes in a few kB, so the bound is checked
+on the entry's header, before any of its data is read."""
+
+MAX_HEADER_BYTES = 16 * 2**20  # the JSON header entry: a checkpoint's is a few kB
+
+_KINDS = "biuf"  # bool, signed and unsigned integers, floats: all an archive holds
+
+
+def _read_entry(zf: zipfile.ZipFile, member: str) -> np.ndarray:
+    """One `.npy` member, its header checked (version, dtype, shape, size) first."""
+    with zf.open(member) as f:
+        version = np.lib.format.read_magic(f)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+        elif version == (2, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+        else:
+            raise ValueError(f"entry {member!r}: .npy version {version} not supported")
+        if dtype.hasobject:
+            raise ValueError("allow_pickle")  # named as a pickled entry below
+        if dtype.kind not in _KINDS or dtype.fields is not None:
+            raise ValueError(f"entry {member!r}: dtype {dtype} is not a plain number type")
+        limit = MAX_HEADER_BYTES if member == "header.npy" else MAX_ENTRY_BYTES
+        size = dtype.itemsize * math.prod(shape)
+        if size > limit:
+            raise ValueError(
+                f"entry {member!r}: shape {list(shape)} of {dtype} is {size:,} bytes, "
+                f"more than the {limit:,} bytes qd allows"
+            )
+        f.seek(0)  # read_array reads the header again, then exactly `size` bytes
+        arr = np.lib.format.read_array(f, allow_pickle=False)
+    if arr.shape != tuple(shape):
+        raise ValueError(f"entry {member!r}: truncated")
+    return arr
+
+
 def read_archive(path: Path, what: str) -> tuple[dict, dict[str, np.ndarray]]:
     """The header and arrays of an `archive_bytes` file whose header format is `what`
-    (e.g. "qd-weights/1"); a file that is not one is refused with one line."""
+    (e.g. "qd-weights/1"); a file that is not one is refused with one line. Each entry's
+    header is checked before its data is read (`MAX_ENTRY_BYTES`); nothing unpickles."""
     kind = what.split("/")[0].removeprefix("qd-")
     try:
         with open(path, "rb") as f:
             if f.read(4) != b"PK\x03\x04":  # every .npz is a zip archive
                 raise ValueError("not an .npz archive")
-        with np.load(path, allow_pickle=False) as data:
-            header = json.loads(bytes(data["header"]).decode())
-            arrays = {k: np.array(data[k]) for k in data.files if k != "header"}
-        if not isinstance(header, dict) or header.get("format") != what:
-            found = header.get("format") if isinstance(header, dict) else None
-            raise ValueError(f"format {found!r}, expected {what!r}")
+        with zipfile.ZipFile(path) as zf:
+            members = [n for n in zf.namelist() if n.endswith(".npy")]
+            if "header.npy" not in members:
+                raise KeyError("header")
+            raw = _read_entry(zf, "header.npy")
+            if raw.dtype != np.uint8 or raw.ndim != 1:
+                raise ValueError("the header entry is not text")
+            header = json.loads(raw.tobytes().decode())
+            if not isinstance(header, dict) or header.get("format") != what:
+                found = header.get("format") if isinstance(header, dict) else None
+                raise ValueError(f"format {found!r}, expected {what!r}")
+            arrays = {n[:-4]: _read_entry(zf, n) for n in members if n != "header.npy"}
     except OSError as err:
         raise QdError(f"{path}: cannot read the {kind} file ({err.strerror or err})") from None
-    except (ValueError, KeyError, zipfile.BadZipFile, EOFError) as err:
+    except (ValueError, KeyError, zipfile.BadZipFile, EOFError, RecursionError) as err:
         if isinstance(err, KeyError):
             reason = "no header entry"
-        elif isinstance(err, json.JSONDecodeError | UnicodeDecodeError):
+        elif isinstance(err, json.JSONDecodeError | UnicodeDecodeError | RecursionError):
             reason = "the header is not JSON"
         elif "allow_pickle" in str(err):  # numpy's hint for pickled entries: never taken
             reason = "an entry holds pickled Python objects, which qd never loads"
         else:
-            reason = str(err)
+            reason = _one_line(str(err))
         raise QdError(f"{path}: corrupt {kind} file ({reason})") from None
     return header, arrays
+
+
+def _one_line(text: str) -> str:
+    first = text.strip().splitlines()[0] if text.strip() else "unreadable"
+    return first if len(first) <= 200 else first[:197] + "..."
 
 
 def load_weights(path: Path) -> WeightsFile:
