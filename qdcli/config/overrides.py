@@ -5,6 +5,7 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
+from qdcli.bounded import MAX_DEPTH, MAX_TEXT_BYTES, loads_toml
 from qdcli.errors import QdError
 
 
@@ -19,10 +20,16 @@ def parse_set(items: list[str] | tuple[str, ...]) -> dict[str, object]:
         key = key.strip()
         if not eq or not key:
             raise QdError(f"--set {item!r}: expected KEY=VALUE, e.g. --set agent.gamma=0.95")
+        if key.count(".") >= MAX_DEPTH:
+            raise QdError(f"--set {key[:40]}...: more than {MAX_DEPTH} dotted parts")
+        if len(text) > MAX_TEXT_BYTES:
+            raise QdError(f"--set {key}: value longer than {MAX_TEXT_BYTES:,} characters")
         try:
-            value: object = tomllib.loads(f"v = {text.strip()}")["v"]
+            value: object = loads_toml(f"v = {text.strip()}")["v"]
         except tomllib.TOMLDecodeError:
             value = text.strip()
+        except ValueError as err:  # nested too deeply
+            raise QdError(f"--set {key}: {err}") from None
         parts = key.split(".")
         if len(parts) == 3 and parts[0] == "maps" and parts[2] == "wad" and isinstance(value, str):
             value = str(Path(value).resolve()) if value else value

@@ -3,12 +3,12 @@ with `base` files merged), and dotted-key overrides of one, each validated."""
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from qdcli.config.checking import _show, _Table
+from qdcli.bounded import loads_toml, read_text_bounded
+from qdcli.config.checking import MAX_SEEDS, _show, _Table
 from qdcli.config.experiment_grid import (
     _experiment,
     _settings_origin,
@@ -50,7 +50,7 @@ def config_from_dict(data: dict[str, Any], origin: str, source: str | None = Non
 
     # Read in the files' order (scalars, game, agent, modules, ...) so that the first
     # error reported is the first one a reader of the file meets.
-    seeds = top.integer("seeds", lo=1)
+    seeds = top.integer("seeds", lo=1, hi=MAX_SEEDS)
     checkpoint_every = top.integer("checkpoint_every", lo=1)
     game = _game(top.table("game"))
     agent = _agent(top.table("agent"))
@@ -139,7 +139,7 @@ def override(cfg: Config, changes: dict[str, object], *, origin: str = "override
 
 def _read_toml(path: Path, shown: str) -> dict[str, Any]:
     try:
-        raw = path.read_bytes()
+        text = read_text_bounded(path)
     except FileNotFoundError:
         raise QdError(
             f"{shown}: no such config file (shipped, by name: {', '.join(config_names())})"
@@ -148,11 +148,11 @@ def _read_toml(path: Path, shown: str) -> dict[str, Any]:
         raise QdError(f"{shown}: is a directory, not a config file") from None
     except OSError as err:
         raise QdError(f"{shown}: cannot read ({err.strerror})") from None
+    except ValueError as err:  # a device, a huge file, not UTF-8
+        raise QdError(f"{shown}: {err}, not a config file") from None
     try:
-        return tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise QdError(f"{shown}: not UTF-8 text") from None
-    except tomllib.TOMLDecodeError as err:
+        return loads_toml(text)
+    except ValueError as err:  # tomllib.TOMLDecodeError too
         raise QdError(f"{shown}: invalid TOML: {err}") from None
 
 

@@ -23,6 +23,7 @@ from typing import Any
 import tomli_w
 
 from qdcli.atomic import write_bytes
+from qdcli.bounded import loads_toml, read_text_bounded
 from qdcli.config import Config, config_from_dict, config_to_dict
 from qdcli.errors import QdError
 
@@ -53,20 +54,46 @@ def has_run_toml(run_dir: Path) -> bool:
     return (Path(run_dir) / RUN_TOML).is_file()
 
 
+# [run] keys that readers use, and the type each must have when present.
+_RUN_TYPES: dict[str, type | tuple[type, ...]] = {
+    "name": str, "method": str, "seeds": list, "command": str, "config_file": str,
+    "from": str, "weights": str, "map": str, "modules": list, "agent": str,
+    "set": dict,
+}  # fmt: skip
+
+
 def read_run_toml(run_dir: Path) -> RunToml:
     """The run.toml of `run_dir`; one QdError line if it is missing or corrupt."""
     path = Path(run_dir) / RUN_TOML
     try:
-        data = tomllib.loads(path.read_text())
+        data = loads_toml(read_text_bounded(path))
     except FileNotFoundError:
         raise QdError(f"{run_dir}: not a run directory (no run.toml)") from None
-    except tomllib.TOMLDecodeError as err:
-        raise QdError(f"{path}: corrupt run.toml ({err})") from None
+    except OSError as err:
+        raise QdError(f"{path}: cannot read run.toml ({err.strerror or err})") from None
+    except ValueError as err:  # tomllib.TOMLDecodeError too
+        raise QdError(f"{path}: corrupt run.toml ({_first_line(err)})") from None
     run, stored = data.get("run", {}), data.get("config", {})
     if not isinstance(run, dict) or not isinstance(stored, dict):
         raise QdError(f"{path}: corrupt run.toml ([run] and [config] must be tables)")
+    for key, kind in _RUN_TYPES.items():
+        if key in run and not isinstance(run[key], kind):
+            raise QdError(f"{path}: corrupt run.toml ([run] {key} = {_short(run[key])})")
+    seeds = run.get("seeds", [])
+    if not all(type(s) is int and 0 <= s < 2**31 for s in seeds):
+        raise QdError(f"{path}: corrupt run.toml ([run] seeds = {_short(seeds)})")
     config = config_from_dict(stored, f"{path} [config]") if stored else None
     return RunToml(path, run, config, stored)
+
+
+def _short(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _first_line(err: Exception) -> str:
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
 
 
 def stored_form(cfg: Config) -> dict[str, Any]:
