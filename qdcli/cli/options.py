@@ -19,6 +19,8 @@ import typer
 
 from qdcli.config import (
     DEFAULT_CONFIG,
+    MAX_COUNT,
+    MAX_SEEDS,
     Config,
     is_run_name,
     load_config,
@@ -197,17 +199,21 @@ class Options:
 
     def check(self) -> None:
         """The budget flags' ranges, before any config is read (one line each)."""
-        for flag, value, lo, meaning in (
-            ("--steps", self.steps, 1, "0 would train nothing; `qd evaluate` plays weights"),
-            ("--eval-every", self.eval_every, 0, "0: evaluate only before and after training"),
-            ("--eval-episodes", self.eval_episodes, 0, "0: no evaluation"),
-            ("--checkpoint-every", self.checkpoint_every, 1, ""),
-            ("--workers", self.workers, 1, ""),
-            ("--seeds", self.seeds, 1, ""),
-        ):
+        for flag, value, lo, hi, meaning in (
+            ("--steps", self.steps, 1, MAX_COUNT,
+             "0 would train nothing; `qd evaluate` plays weights"),
+            ("--eval-every", self.eval_every, 0, MAX_COUNT,
+             "0: evaluate only before and after training"),
+            ("--eval-episodes", self.eval_episodes, 0, MAX_COUNT, "0: no evaluation"),
+            ("--checkpoint-every", self.checkpoint_every, 1, MAX_COUNT, ""),
+            ("--workers", self.workers, 1, 4096, ""),
+            ("--seeds", self.seeds, 1, MAX_SEEDS, ""),
+        ):  # fmt: skip
             if value is not None and value < lo:
                 why = f"; {meaning}" if meaning else ""
                 raise QdError(f"{flag}: must be >= {lo}, got {value}{why}")
+            if value is not None and value > hi:
+                raise QdError(f"{flag}: must be <= {hi:,}, got {value:,}")
         if self.name is not None and not is_run_name(self.name):
             raise QdError(
                 f"--name: must be one folder name (letters, digits, _ . -; no /), got {self.name!r}"

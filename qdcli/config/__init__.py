@@ -17,6 +17,9 @@ Units: steps are learning steps (one step = `game.frameskip` tics), timeouts are
 from __future__ import annotations
 
 from qdcli.config.checking import (  # noqa: F401
+    MAX_COUNT,
+    MAX_SEED,
+    MAX_SEEDS,
     RESOLUTIONS,
 )
 from qdcli.config.experiment_grid import (  # noqa: F401

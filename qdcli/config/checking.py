@@ -26,6 +26,16 @@ _LUMP_NAME = re.compile(r"[A-Za-z0-9_]{1,8}")  # WAD directory entries hold 8 by
 _MISSING: Any = object()
 NAME = re.compile(r"[a-z][a-z0-9_]*")  # module, map and arbitrator names
 
+MAX_COUNT = 10**12
+"""The largest integer a config holds (every one is a count: steps, episodes, tics): a
+trillion learning steps is thirty years at 1000 steps/s, so a larger one is a typo
+(`steps = 1e30`) whose plan would print an estimate of 10^23 hours."""
+
+MAX_SEEDS = 10_000
+"""The most seeds a run may have (the thesis runs 10); seeds are 0..2^31-1."""
+
+MAX_SEED = 2**31 - 1
+
 
 def _show(value: object) -> str:
     """A value as an error message quotes it: numbers plainly, anything else by repr."""
@@ -106,7 +116,7 @@ class _Table:
             if not (math.isfinite(value) and value.is_integer()):
                 self.fail(name, f"must be an integer, got {_show(value)}")
             value = int(value)
-        self._bounds(name, value, lo, hi, None, None)
+        self._bounds(name, value, lo, MAX_COUNT if hi is None else hi, None, None)
         return value
 
     def boolean(self, name: str, default: Any = _MISSING) -> bool:

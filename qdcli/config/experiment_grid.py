@@ -6,7 +6,7 @@ from __future__ import annotations
 import re
 from typing import Any
 
-from qdcli.config.checking import _Table
+from qdcli.config.checking import MAX_SEEDS, _Table
 from qdcli.config.schema import (
     METHOD_NAMES,
     ExperimentConfig,
@@ -90,7 +90,7 @@ def _experiment_run(
     return ExperimentRun(
         name=name,
         method=method,
-        seeds=t.integer("seeds", lo=1, default=seeds),
+        seeds=t.integer("seeds", lo=1, hi=MAX_SEEDS, default=seeds),
         steps=t.integer("steps", lo=0) if "steps" in t.data else None,
         modules=t.strings("modules", choices=module_names, what="module", nonempty=True)
         if "modules" in t.data
@@ -108,7 +108,7 @@ def _experiment(
 ) -> ExperimentConfig:
     t.only("name", "seeds", "steps_per_s", "eval_episode_steps", "runs")
     name = _run_name(t, "name", "folder name")
-    seeds = t.integer("seeds", lo=1, default=seeds)
+    seeds = t.integer("seeds", lo=1, hi=MAX_SEEDS, default=seeds)
     steps_per_s = t.number("steps_per_s", above=0, default=1000.0)
     eval_episode_steps = t.integer("eval_episode_steps", lo=1, default=500)
     tables = t.tables("runs")

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from qdcli.agent import arbitrators
 from qdcli.agent.weights import check_compatible, load_weights
-from qdcli.config import Config, MapConfig, ScoreRule
+from qdcli.config import MAX_SEED, MAX_SEEDS, Config, MapConfig, ScoreRule
 from qdcli.errors import QdError
 from qdcli.run.folder.logs import seed_dir
 from qdcli.run.loop.evaluation import check_eval_task
@@ -77,7 +77,13 @@ def plan_cost(plan: RunPlan) -> PlanCost:
 
 
 def seeds_from(n: int | None, seed_list: str | None, default: int) -> tuple[int, ...]:
-    if seed_list:
+    """The run's seeds: --seed-list's, else 0..N-1 of --seeds, else of the config's
+    count. Giving both options is refused: which one meant the run is not knowable."""
+    if seed_list is not None and n is not None:
+        raise QdError(f"--seeds {n} and --seed-list {seed_list!r}: give one of them")
+    if seed_list is not None:
+        if len(seed_list) > 12 * MAX_SEEDS:
+            raise QdError(f"--seed-list: more than {MAX_SEEDS} seeds")
         try:
             seeds = tuple(int(s) for s in seed_list.split(",") if s.strip())
         except ValueError:
@@ -85,10 +91,12 @@ def seeds_from(n: int | None, seed_list: str | None, default: int) -> tuple[int,
             raise QdError(msg) from None
         if not seeds or any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
             raise QdError(f"--seed-list: need distinct non-negative seeds, got {seed_list!r}")
+        if len(seeds) > MAX_SEEDS or max(seeds) > MAX_SEED:
+            raise QdError(f"--seed-list: at most {MAX_SEEDS} seeds, each <= {MAX_SEED}")
         return seeds
     n = default if n is None else n
-    if n < 1:
-        raise QdError(f"--seeds: must be >= 1, got {n}")
+    if not 1 <= n <= MAX_SEEDS:
+        raise QdError(f"--seeds: must be 1..{MAX_SEEDS}, got {n}")
     return tuple(range(n))
 
 
