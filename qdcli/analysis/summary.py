@@ -133,6 +133,8 @@ def summarize(
         episodes = None
         if run.method != "evaluate":
             episodes = read_run(run.path, EPISODES)
+            if episodes.empty:
+                raise QdError(f"{run.path}: episode logs hold no rows")
             episodes = episodes[_EPISODE_COLUMNS + obey_columns(episodes)]
         phases = list(evals["phase"].unique()) if run.method == "pretrain" else [None]
         for phase in phases:

@@ -22,6 +22,7 @@ import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
@@ -154,16 +155,74 @@ def write_log(
     write_bytes(path, sink.getvalue().to_pybytes())
 
 
-def read_log(path: Path) -> list[dict]:
-    """One seed's table back as rows (used when resuming)."""
+# The columns every log of a table has had since the format began: a file without one of
+# them, or with another type, is not a qd log. Newer columns (step events, end_reason)
+# may be absent in older runs' files; a present one must have its type too.
+_CORE = {
+    EPISODES: ("run", "method", "seed", "phase", "episode", "map", "step_start", "step_end",
+               "steps", "score"),
+    EVALS: ("run", "method", "seed", "phase", "eval_index", "train_step", "eval_episode",
+            "map", "score"),
+}  # fmt: skip
+_COUNTERS = ("seed", "episode", "step_start", "step_end", "steps", "eval_index", "train_step",
+             "eval_episode")  # fmt: skip
+"""Columns that count something: whole numbers >= 0 in every row."""
+
+
+def check_schema(schema: pa.Schema, table: str, where: Path) -> None:
+    """Refuse a Parquet schema that is not a qd `table` log's (one line naming `where`)."""
+    expected = schema_of(table, [])
+    for name in _CORE[table]:
+        if name not in schema.names:
+            raise QdError(f"{where}: not a qd {table} log (no {name!r} column)")
+    for f in schema:
+        if f.name in expected.names:
+            want = expected.field(f.name).type
+        elif table == EPISODES and f.name.startswith(("reward_", "obey_")):
+            want = pa.float64()
+        else:
+            continue  # a column qd does not read
+        if f.type != want and not pa.types.is_null(f.type):
+            raise QdError(f"{where}: not a qd {table} log (column {f.name!r} is {f.type}, "
+                          f"expected {want})")  # fmt: skip
+
+
+def check_values(frame, table: str, where: Path) -> None:
+    """Refuse values no qd run writes: a negative or missing count, a score that is not a
+    finite number (NaN would be averaged into a mean silently)."""
+    for name in _COUNTERS:
+        if name in frame and (frame[name].isna().any() or (frame[name] < 0).any()):
+            raise QdError(f"{where}: {table} column {name!r} holds negative or missing counts")
+    if "score" in frame:
+        bad = int((~np.isfinite(frame["score"].to_numpy(dtype=float))).sum())
+        if bad:
+            raise QdError(
+                f"{where}: {table} column 'score' holds {bad} values that are not finite numbers"
+            )
+
+
+def read_log(path: Path, table: str) -> list[dict]:
+    """One seed's table back as rows (used when resuming), checked like `verify_log`."""
+    return verify_log(path, table).to_pylist()
+
+
+def verify_log(path: Path, table: str) -> pa.Table:
+    """One seed's `table` log read whole and checked (schema and values): one QdError
+    line naming the file otherwise. What says a seed is done checks its logs this way."""
     try:
-        return pq.read_table(path).to_pylist()
+        data = pq.read_table(path)
     except (OSError, pa.ArrowException) as err:
         raise QdError(f"{path}: not a readable Parquet log ({_first_line(err)})") from None
+    check_schema(data.schema, table, path)
+    check_values(data.select([c for c in data.column_names if c in _CORE[table]]).to_pandas(),
+                 table, path)  # fmt: skip
+    return data
 
 
 def run_files(run_dir: Path, table: str) -> list[Path]:
-    return sorted(Path(run_dir).glob(f"seed=*/{table}.parquet"), key=_seed_of)
+    """The seeds' `table` logs in seed order (folders named seed=<k>, k a whole number)."""
+    found = [p for p in Path(run_dir).glob(f"seed=*/{table}.parquet") if _seed_of(p) is not None]
+    return sorted(found, key=_seed_of)
 
 
 def read_run(
@@ -171,7 +230,8 @@ def read_run(
 ):
     """All seeds of one or more runs as a pandas DataFrame (columns pruned on read).
 
-    Raises QdError when a run has no logs or a file is not valid Parquet.
+    Raises QdError when a run has no logs, a file is not valid Parquet or not a qd log
+    (`check_schema`), or the rows hold values no run writes (`check_values`).
     """
     dirs = [Path(run_dirs)] if isinstance(run_dirs, str | Path) else [Path(d) for d in run_dirs]
     files: list[Path] = []
@@ -183,16 +243,23 @@ def read_run(
     try:
         # Runs differ in their module columns (and older runs lack newer event columns):
         # one schema of them all, each file's missing columns null.
-        schema = pa.unify_schemas([pq.read_schema(f) for f in files])
+        schemas = []
+        for f in files:
+            schemas.append(pq.read_schema(f))
+            check_schema(schemas[-1], table, f)
+        schema = pa.unify_schemas(schemas)
         dataset = ds.dataset([str(f) for f in files], format="parquet", schema=schema)
         wanted = None if columns is None else [c for c in columns if c in schema.names]
-        return dataset.to_table(columns=wanted).to_pandas()
+        frame = dataset.to_table(columns=wanted).to_pandas()
     except (OSError, pa.ArrowException) as err:
         raise QdError(f"{dirs[0]}: corrupt Parquet log ({_first_line(err)})") from None
+    check_values(frame, table, dirs[0] if len(dirs) == 1 else Path(", ".join(map(str, dirs))))
+    return frame
 
 
-def _seed_of(path: Path) -> int:
-    return int(path.parent.name.split("=", 1)[1])
+def _seed_of(path: Path) -> int | None:
+    index = path.parent.name.split("=", 1)[1]
+    return int(index) if index.isdigit() and index.isascii() else None
 
 
 def _first_line(err: Exception) -> str:

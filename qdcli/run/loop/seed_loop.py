@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, fields
-from pathlib import Path
 
 import numpy as np
 
@@ -45,6 +44,7 @@ from qdcli.run.loop.episode import EpisodeTally
 from qdcli.run.loop.eval_pool import EvalPool, evaluate_point
 from qdcli.run.loop.evaluation import SessionFactory, run_evaluation
 from qdcli.run.loop.progress import Progress, ProgressFn
+from qdcli.run.loop.resume_check import check_checkpoint
 from qdcli.run.loop.tasks import (
     EvalTask,
     Phase,
@@ -116,16 +116,21 @@ class _Seed:
 
     # -- state -------------------------------------------------------------------------
 
+    def _read_rows(self, table: str) -> list[dict]:
+        path = log_path(self.task.run_dir, self.task.seed, table)
+        return read_log(path, table) if path.exists() else []
+
     def load_state(self) -> _SeedState:
         ckpt = load_checkpoint(self.ckpt_path)
         if ckpt is None:
             return _SeedState()
+        check_checkpoint(ckpt, self.task, self.ckpt_path)
         st = _SeedState(**{name: getattr(ckpt, name) for name in _IN_CHECKPOINT})
         # Logs may hold rows written after the checkpoint (a crash in between): the
         # checkpoint's counts say which rows are part of the consistent state.
         n_ep, n_ev = ckpt.n_episode_rows, ckpt.n_eval_rows
-        st.episode_rows = _read_rows(log_path(self.task.run_dir, self.task.seed, EPISODES))[:n_ep]
-        st.eval_rows = _read_rows(log_path(self.task.run_dir, self.task.seed, EVALS))[:n_ev]
+        st.episode_rows = self._read_rows(EPISODES)[:n_ep]
+        st.eval_rows = self._read_rows(EVALS)[:n_ev]
         if len(st.episode_rows) != n_ep or len(st.eval_rows) != n_ev:
             raise QdError(
                 f"{self.dir}: logs are shorter than the checkpoint says; "
@@ -212,7 +217,10 @@ class _Seed:
         rng = np.random.default_rng([self.task.seed, st.phase_index, 0xA6E])
         if st.agent is not None:
             agent = build_agent(self.cfg, modules, rng)
-            agent.load_state_dict(st.agent)
+            try:
+                agent.load_state_dict(st.agent)
+            except QdError as err:
+                raise QdError(f"{self.ckpt_path}: {err}") from None
             return agent
         return build_agent(self.cfg, modules, rng, init_weights=phase.init_weights)
 
@@ -448,7 +456,3 @@ def _next_stop(phase_step: int, offset: int, every: int, phase_steps: int) -> in
 
 def _mean_score(rows: list[dict]) -> float | None:
     return float(np.mean([r["score"] for r in rows])) if rows else None
-
-
-def _read_rows(path: Path) -> list[dict]:
-    return read_log(path) if path.exists() else []
