@@ -48,6 +48,7 @@ import pandas as pd
 
 from qdcli.analysis import stats
 from qdcli.analysis.run_data import load_run
+from qdcli.atomic import write_bytes
 from qdcli.errors import QdError
 from qdcli.run.folder.logs import EPISODES, EVALS, read_run, run_files
 from qdcli.run.folder.run_toml import has_run_toml, read_run_toml
@@ -289,7 +290,7 @@ def write_data(data: FindingsData, folder: Path) -> list[Path]:
     written = []
     for name in DATA_FILES:
         path = folder / f"{name}.csv"
-        path.write_text(getattr(data, name).to_csv(index=False, float_format="%.10g"))
+        write_bytes(path, getattr(data, name).to_csv(index=False, float_format="%.10g").encode())
         written.append(path)
     return written
 
@@ -1229,7 +1230,7 @@ def write_report(findings, data, notes, out: Path, *, with_data: bool) -> list[P
         ("findings.md", render_markdown(findings, data, notes)),
         ("findings.csv", render_csv(findings, data)),
     ):
-        (out / name).write_text(text)
+        write_bytes(out / name, text.encode())
         written.append(out / name)
     if with_data:
         written += write_data(data, out / DATA_DIR)
@@ -1266,7 +1267,8 @@ def check_readme(path: Path) -> str:
 
 def update_readme(path: Path, findings, data) -> None:
     text = check_readme(path)
-    Path(path).write_text(replace_block(text, readme_block(findings, data), str(path)))
+    block = replace_block(text, readme_block(findings, data), str(path))
+    write_bytes(Path(path), block.encode())
 
 
 def declares_findings(findings: Sequence[Finding]) -> bool:

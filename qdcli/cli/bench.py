@@ -61,7 +61,7 @@ def bench(
     for k, v in result.items():
         if k not in ("scaling", "eval_offload"):
             t.add_row(k, str(v))
-    console = Console()
+    console = Console(markup=False)
     console.print(t)
     if counts is not None:
         s = Table(title=f"training loop scaling, {steps} steps per worker, one core each")

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 from rich.table import Table
+from rich.text import Text
 
 from qdcli.config import (
     DEFAULT_CONFIG,
@@ -156,7 +157,7 @@ def render(cfg: Config, console: Console, method: str | None = None) -> None:
     if method is not None and method not in cfg.methods:
         raise QdError(f"unknown method {method!r} (known: {', '.join(cfg.methods)})")
     g, e = cfg.game, cfg.evaluation
-    console.print(f"[bold]{cfg.source}[/bold]")
+    console.print(Text(str(cfg.source), style="bold"))
     console.print(
         _kv_table(
             "run",
@@ -223,5 +224,5 @@ def show(
         typer.echo(dump_config(cfg), nl=False)
         return
     # Wide enough for the tables when piped or captured (rich falls back to 80 columns).
-    console = Console(width=None if sys.stdout.isatty() else 160)
+    console = Console(markup=False, width=None if sys.stdout.isatty() else 160)
     render(cfg, console, method)

@@ -63,7 +63,7 @@ class RunDisplay:
         self.rows: dict[int, _Row] = {}
         self.seeds = seeds
         self.totals = totals
-        self.console = Console(stderr=False)
+        self.console = Console(stderr=False, markup=False)
         self.plain = (not self.console.is_terminal) if plain is None else plain
         self.interval_s = interval_s
         self._last_print = 0.0

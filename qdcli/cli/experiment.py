@@ -14,6 +14,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from qdcli.atomic import write_bytes
 from qdcli.cli.launch import PlanRow, console, print_plan, run_with_display
 from qdcli.cli.options import Options, resume_command, shared_options
 from qdcli.errors import QdError
@@ -147,9 +148,9 @@ def _plot_and_summarize(grid: Grid) -> None:
         typer.echo(f"note: {note}", err=True)
     typer.echo(f"wrote {len(res.files)} figure files to {out}")
     rows, pairs = sm.summarize(dirs)
-    (grid.root / "summary.csv").write_text(sm.render_csv(rows, pairs))
-    (grid.root / "summary.md").write_text(sm.render_markdown(rows, pairs))
-    console = Console()
+    write_bytes(grid.root / "summary.csv", sm.render_csv(rows, pairs).encode())
+    write_bytes(grid.root / "summary.md", sm.render_markdown(rows, pairs).encode())
+    console = Console(markup=False)
     for table in sm.render_tables(rows, pairs):
         console.print(table)
     typer.echo(f"summary in {grid.root / 'summary.csv'} and summary.md")

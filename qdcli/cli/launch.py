@@ -36,8 +36,8 @@ def fmt_duration(s: float) -> str:
 
 def console() -> Console:
     """Wide enough for a plan's table when printing to a file or pipe (rich: 80)."""
-    out = Console()
-    return out if out.is_terminal else Console(width=120)
+    out = Console(markup=False)
+    return out if out.is_terminal else Console(markup=False, width=120)
 
 
 def print_plan(

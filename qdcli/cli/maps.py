@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 from rich.table import Table
+from rich.text import Text
 
 from qdcli.config import DEFAULT_CONFIG
 from qdcli.data import map_source_names
@@ -56,13 +57,13 @@ def list_maps(
     from qdcli.config import load_config
 
     rules = load_config(config).maps
-    console = Console()
+    console = Console(markup=False)
     sources = map_source_names(src)
     # The config's maps in its order, then any other source in the folder.
     for name in [*(m for m in rules if m in sources), *(m for m in sources if m not in rules)]:
         s = maps.map_summary(name, src)
         table = Table(
-            title=f"[bold]{name}[/bold]",
+            title=Text(name, style="bold"),
             title_justify="left",
             show_header=False,
             box=None,

@@ -120,7 +120,7 @@ def summary(
     else:
         from rich.console import Console
 
-        console = Console()
+        console = Console(markup=False)
         for table in sm.render_tables(rows, pairs):
             console.print(table)
 
