@@ -465,13 +465,22 @@ class ModularAgent:
                 f"agent checkpoint rng is {kind}, "
                 f"this agent's is {type(self._rng.bit_generator).__name__}"
             )
-        for name in self._names:
-            self.set_weights(name, weights[name])
-        self._rng.bit_generator.state = copy.deepcopy(rng_state)
         if len(signal) != len(self._names) or len(obeyed) != len(self._names):
             raise QdError("agent checkpoint has obey counts for another number of modules")
-        self._features = None if features is None else kernels.pack(self._checked(features))
-        self._action = None if action is None else int(action)
+        if action is not None and (
+            isinstance(action, bool) or not isinstance(action, int) or
+            not 0 <= action < self._n_actions
+        ):  # fmt: skip
+            raise QdError(f"agent checkpoint has action {action!r} of {self._n_actions}")
+        try:
+            for name in self._names:
+                self.set_weights(name, weights[name])
+            # numpy checks the state's keys and types, with TypeError/ValueError/KeyError
+            self._rng.bit_generator.state = copy.deepcopy(rng_state)
+            self._features = None if features is None else kernels.pack(self._checked(features))
+        except (KeyError, TypeError, ValueError, OverflowError, IndexError) as e:
+            raise QdError(f"agent checkpoint is corrupt ({type(e).__name__}: {e})") from None
+        self._action = action
         self._obey[...] = (signal, obeyed)
 
     # ------------------------------------------------------------------ internals
