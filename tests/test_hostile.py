@@ -151,3 +151,147 @@ def test_a_truncated_archive_entry_is_one_line(tmp_path):
     with pytest.raises(QdError, match=r"weights.npz: corrupt weights file \(") as err:
         load_weights(path)
     assert "\n" not in str(err.value)
+
+
+# ---------------------------------------------------------------- hostile inputs, one line
+
+
+def test_bounded_text_refuses_devices_huge_files_and_bytes(tmp_path):
+    from qdcli.bounded import read_text_bounded
+
+    with pytest.raises(ValueError, match="not a regular file"):
+        read_text_bounded("/dev/zero")
+    (tmp_path / "big").write_bytes(b"a" * 11)
+    with pytest.raises(ValueError, match="larger than 10 bytes"):
+        read_text_bounded(tmp_path / "big", 10)
+    (tmp_path / "bin").write_bytes(b"\xff\xfe")
+    with pytest.raises(ValueError, match="not UTF-8"):
+        read_text_bounded(tmp_path / "bin")
+    assert read_text_bounded(tmp_path / "big", 11) == "a" * 11
+
+
+def test_nesting_depth_by_hand():
+    from qdcli.bounded import nesting_depth
+
+    assert nesting_depth(1) == 0
+    assert nesting_depth({"a": 1}) == 1
+    assert nesting_depth({"a": [1, {"b": [2]}]}) == 4
+    assert nesting_depth([[[[[]]]]]) == 5
+    deep: list = []
+    for _ in range(100_000):  # no recursion: this would overflow a recursive walk
+        deep = [deep]
+    assert nesting_depth(deep) == 100_001
+
+
+def test_deep_toml_is_refused(tmp_path):
+    from qdcli.bounded import loads_toml
+
+    with pytest.raises(ValueError, match="nested more than 32 levels"):
+        loads_toml("a = " + "[" * 5000 + "]" * 5000)
+    with pytest.raises(ValueError, match="nested more than 32 levels"):
+        loads_toml("a = " + "[" * 40 + "]" * 40)
+    assert loads_toml("a = [[1]]") == {"a": [[1]]}
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--config", "/dev/zero"], "/dev/zero: not a regular file, not a config file"),
+        (["--set", "agent.gamma=" + "[" * 3000 + "]" * 3000],
+         "--set agent.gamma: nested more than 32 levels deep"),
+        (["--set", ".".join(["a"] * 3000) + "=1"], "more than 32 dotted parts"),
+        (["--seeds", "99999999999999999999"], "--seeds: must be <= 10,000"),
+        (["--seeds", "2", "--seed-list", "3"], "--seeds 2 and --seed-list '3': give one of them"),
+        (["--seed-list", "99999999999"], "--seed-list: at most 10000 seeds, each <= 2147483647"),
+        (["--steps", "99999999999999999999"], "--steps: must be <= 1,000,000,000,000"),
+        (["--set", "methods.train.steps=1e30"], "methods.train.steps: must be <= 1000000000000"),
+        (["--name", "../escape"], "--name: must be one folder name"),
+    ],
+)  # fmt: skip
+def test_hostile_command_lines_are_one_line(tmp_path, args, message):
+    from typer.testing import CliRunner
+
+    from qdcli.cli.app import app
+
+    result = CliRunner().invoke(app, ["train", "--dry-run", "--results", str(tmp_path), *args])
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1, result.output
+    assert lines[0].startswith("qd: error: ") and message in lines[0]
+    assert os.listdir(tmp_path) == []
+
+
+def test_a_results_path_with_markup_is_printed_as_written(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from qdcli.cli.app import app
+    from qdcli.run.bench import speed
+
+    monkeypatch.setattr(speed, "measure", lambda cfg: 1000.0)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    results = tmp_path / "m[/]k [bold red]x"
+    result = CliRunner().invoke(app, ["train", "--dry-run", "--results", str(results),
+                                      "--name", "r", "--config", "quick"])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    squeezed = "".join(result.output.split())  # the title wraps
+    assert "m[/]k[boldred]x/r" in squeezed
+
+
+@pytest.mark.parametrize(
+    "text, reason",
+    [
+        (b"\xff\xfe[run]\n", "not UTF-8 text"),
+        (b'[run]\nmethod = 42\n', "[run] method = 42"),
+        (b'[run]\nseeds = ["a"]\n', "[run] seeds = ['a']"),
+        (b"a = " + b"[" * 3000 + b"]" * 3000, "nested more than 32 levels deep"),
+    ],
+)
+def test_a_hostile_run_toml_is_one_line(tmp_path, text, reason):
+    from qdcli.run.folder.run_toml import read_run_toml
+
+    (tmp_path / "run.toml").write_bytes(text)
+    with pytest.raises(QdError, match="corrupt run.toml") as err:
+        read_run_toml(tmp_path)
+    assert reason in str(err.value) and "\n" not in str(err.value)
+
+
+def _evals_log(path: Path, **columns) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(pa.table(columns), path)
+
+
+_EVAL_ROW = dict(run=["r"], method=["train"], seed=[0], phase=["train"], eval_index=[0],
+                 train_step=[0], eval_episode=[0], map=["validation"], score=[1.0])  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "change, reason",
+    [
+        ({"score": ["12"]}, "column 'score' is string, expected double"),
+        ({"score": None}, "no 'score' column"),
+        ({"score": [float("nan")]}, "column 'score' holds 1 values that are not finite numbers"),
+        ({"eval_index": [-1]}, "column 'eval_index' holds negative or missing counts"),
+    ],
+)
+def test_logs_qd_cannot_have_written_are_refused(tmp_path, change, reason):
+    from qdcli.run.folder.logs import EVALS, read_run, verify_log
+
+    row = {k: v for k, v in {**_EVAL_ROW, **change}.items() if v is not None}
+    path = tmp_path / "seed=0" / "evals.parquet"
+    _evals_log(path, **row)
+    with pytest.raises(QdError, match="evals") as err:
+        read_run(tmp_path, EVALS, ["seed", "score", "eval_index"])
+    assert reason in str(err.value)
+    with pytest.raises(QdError) as err:
+        verify_log(path, EVALS)
+    assert reason in str(err.value)
+
+
+def test_a_seed_folder_that_is_no_seed_is_ignored(tmp_path):
+    from qdcli.run.folder.logs import EVALS, run_files
+
+    _evals_log(tmp_path / "seed=0" / "evals.parquet", **_EVAL_ROW)
+    _evals_log(tmp_path / "seed=x" / "evals.parquet", **_EVAL_ROW)
+    assert run_files(tmp_path, EVALS) == [tmp_path / "seed=0" / "evals.parquet"]
