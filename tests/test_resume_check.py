@@ -30,8 +30,9 @@ AGENT = {"module_names": ["health"]}
 MID = Checkpoint(phase_index=1, phase_step=40, total_step=140, episode=3, eval_index=1,
                  agent=AGENT, finished={"ammo": np.zeros((6, 3))}, done=False,
                  n_episode_rows=3, n_eval_rows=4)  # fmt: skip
+BOTH = {"ammo": np.zeros((6, 3)), "health": np.zeros((6, 3))}
 END = replace(MID, phase_index=2, phase_step=0, total_step=200, eval_index=0, agent=None,
-              finished={"ammo": np.zeros((6, 3)), "health": np.zeros((6, 3))}, done=True)  # fmt: skip
+              finished=BOTH, done=True)  # fmt: skip
 
 
 @pytest.mark.parametrize("ckpt", [MID, END, replace(END, done=False),
