@@ -240,7 +240,7 @@ def test_a_results_path_with_markup_is_printed_as_written(tmp_path, monkeypatch)
     "text, reason",
     [
         (b"\xff\xfe[run]\n", "not UTF-8 text"),
-        (b'[run]\nmethod = 42\n', "[run] method = 42"),
+        (b"[run]\nmethod = 42\n", "[run] method = 42"),
         (b'[run]\nseeds = ["a"]\n', "[run] seeds = ['a']"),
         (b"a = " + b"[" * 3000 + b"]" * 3000, "nested more than 32 levels deep"),
     ],
