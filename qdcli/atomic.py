@@ -57,6 +57,21 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> None:
         raise
 
 
+def remove_stale_temps(folder: str | os.PathLike, depth: int = 1) -> list[Path]:
+    """Remove the temporaries `write_bytes` leaves behind when killed mid-write
+    (`.<name>.<random>.tmp`) in `folder` and its subfolders `depth` levels down; only
+    call it while no other writer can be writing there (a run's lock). Returns them."""
+    folder = Path(folder)
+    patterns = [".*.tmp", *("/".join(["*"] * d + [".*.tmp"]) for d in range(1, depth + 1))]
+    removed = []
+    for pattern in patterns:
+        for path in folder.glob(pattern):
+            if path.is_symlink() or path.is_file():  # a link is removed, never followed
+                path.unlink(missing_ok=True)
+                removed.append(path)
+    return removed
+
+
 def open_no_follow(path: str | os.PathLike, flags: int, mode: int = 0o644) -> int:
     """`os.open` that refuses a symbolic link at `path` (OSError ELOOP, "not followed")."""
     try:

@@ -295,3 +295,21 @@ def test_a_seed_folder_that_is_no_seed_is_ignored(tmp_path):
     _evals_log(tmp_path / "seed=0" / "evals.parquet", **_EVAL_ROW)
     _evals_log(tmp_path / "seed=x" / "evals.parquet", **_EVAL_ROW)
     assert run_files(tmp_path, EVALS) == [tmp_path / "seed=0" / "evals.parquet"]
+
+
+def test_stale_temporaries_are_removed_and_nothing_else(tmp_path, outside):
+    from qdcli.atomic import remove_stale_temps
+
+    seed = tmp_path / "seed=0"
+    seed.mkdir()
+    stale = [tmp_path / ".run.toml.abc.tmp", seed / ".episodes.parquet.x1.tmp",
+             seed / ".checkpoint.npz.y2.tmp"]  # fmt: skip
+    for p in stale:
+        p.write_bytes(b"half")
+    (seed / ".evals.parquet.z.tmp").symlink_to(outside)
+    kept = [seed / "episodes.parquet", seed / "notes.tmp", tmp_path / "run.toml"]
+    for p in kept:
+        p.write_bytes(b"whole")
+    removed = remove_stale_temps(tmp_path)
+    assert sorted(removed) == sorted([*stale, seed / ".evals.parquet.z.tmp"])
+    assert all(p.exists() for p in kept) and outside.read_text() == "precious\n"

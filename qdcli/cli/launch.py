@@ -4,7 +4,11 @@ executed with the live display; Ctrl-C says the command that resumes it."""
 
 from __future__ import annotations
 
+import contextlib
+import signal
 import sys
+import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import typer
@@ -107,6 +111,34 @@ def check(plan: RunPlan, *, resume: bool, hold: bool) -> None:
     check_run_dir(plan, resume=resume)
 
 
+class Stopped(KeyboardInterrupt):
+    """SIGTERM or SIGHUP (a closed terminal, `kill`, a batch system's time limit) taken
+    as Ctrl-C: the run stops the same way, at whatever it was doing (its checkpoints
+    stay), and says how to resume."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def stop_signals_interrupt() -> Iterator[None]:
+    """SIGTERM and SIGHUP raise `Stopped` in the main thread while the block runs."""
+
+    def stop(signum, _frame):
+        raise Stopped(signum)
+
+    if threading.current_thread() is not threading.main_thread():
+        yield  # only the main thread may set handlers (a library caller's thread)
+        return
+    before = {sig: signal.signal(sig, stop) for sig in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        yield
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
+
+
 def run_with_display(
     plan: RunPlan,
     *,
@@ -122,7 +154,10 @@ def run_with_display(
     check(plan, resume=resume, hold=True)
     unit = "episodes" if plan.method == "evaluate" else "steps"
     try:
-        with RunDisplay(title or plan.run_dir.name, plan.seeds, plan.work, unit=unit) as display:
+        with (
+            stop_signals_interrupt(),
+            RunDisplay(title or plan.run_dir.name, plan.seeds, plan.work, unit=unit) as display,
+        ):
             execute(
                 plan,
                 display,
@@ -132,11 +167,17 @@ def run_with_display(
                 backend=backend,
                 address=address,
             )
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
+        signum = err.signum if isinstance(err, Stopped) else signal.SIGINT
+        how = (
+            "interrupted"
+            if signum == signal.SIGINT
+            else f"stopped by {signal.Signals(signum).name}"
+        )
         typer.echo(
-            f"\ninterrupted: {plan.run_dir} keeps its finished seeds and checkpoints; "
+            f"\n{how}: {plan.run_dir} keeps its finished seeds and checkpoints; "
             f"continue with: {resume_hint}",
             err=True,
         )
-        raise typer.Exit(130) from None
+        raise typer.Exit(128 + signum) from None
     typer.echo(f"run {plan.run_dir} complete: {len(plan.seeds)} seeds")

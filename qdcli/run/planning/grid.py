@@ -16,10 +16,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from qdcli.agent.weights import load_weights
 from qdcli.config import Config, ExperimentConfig, ExperimentRun, load_config, override
 from qdcli.errors import QdError
 from qdcli.run.folder.checkpoint import checkpoint_path, load_checkpoint
-from qdcli.run.folder.logs import EVALS, log_path, seed_dir
+from qdcli.run.folder.logs import EPISODES, EVALS, log_path, seed_dir, verify_log
 from qdcli.run.folder.run_toml import has_run_toml, read_run_toml
 from qdcli.run.loop.tasks import evals_due
 from qdcli.run.planning.plan import (
@@ -215,15 +216,24 @@ def plan_grid(path: Path, results: Path, overrides: Overrides = Overrides()) -> 
 
 def seed_state(run: GridRun, seed: int) -> tuple[str, int]:
     """(done | running | missing, learning steps checkpointed) of one seed on disk.
-    "running" = a checkpoint but not finished: running now, or interrupted."""
+    "running" = a checkpoint but not finished: running now, or interrupted. A done seed's
+    logs and weights are read and checked: a corrupt one is a QdError line naming it."""
     if run.method == "evaluate":
-        done = log_path(run.run_dir, seed, EVALS).is_file()
-        return ("done" if done else "missing"), 0
+        evals = log_path(run.run_dir, seed, EVALS)
+        if not evals.is_file():
+            return "missing", 0
+        verify_log(evals, EVALS)  # a corrupt log is one line, never "done"
+        return "done", 0
     folder = seed_dir(run.run_dir, seed)
     ckpt = load_checkpoint(checkpoint_path(folder))
     if ckpt is None:
         return "missing", 0
     if ckpt.done and (folder / "weights.npz").is_file():
+        # Done only if what the seed left can be read: its logs and its weights.
+        for table in (EPISODES, EVALS):
+            if log_path(run.run_dir, seed, table).is_file():
+                verify_log(log_path(run.run_dir, seed, table), table)
+        load_weights(folder / "weights.npz")
         return "done", run.steps_per_seed
     return "running", ckpt.total_step
 

@@ -295,9 +295,9 @@ def check_plan(plan: RunPlan) -> None:
 
 
 def finished_seeds(run_dir: Path) -> tuple[int, ...]:
-    return tuple(
-        sorted(int(p.parent.name.split("=")[1]) for p in Path(run_dir).glob("seed=*/weights.npz"))
-    )
+    """The seeds with a weights.npz (folders seed=<k>, k a whole number; others ignored)."""
+    found = (p.parent.name.split("=", 1)[1] for p in Path(run_dir).glob("seed=*/weights.npz"))
+    return tuple(sorted(int(k) for k in found if k.isdigit() and k.isascii()))
 
 
 def custom_map(wad: Path, lump: str, like: MapConfig) -> MapConfig:

@@ -7,6 +7,7 @@ import shlex
 import time
 from pathlib import Path
 
+from qdcli.atomic import remove_stale_temps
 from qdcli.errors import QdError
 from qdcli.run.folder.lock import claim_new_run_dir, hold_run_lock
 from qdcli.run.folder.run_toml import (
@@ -74,6 +75,7 @@ def prepare_run_dir(plan: RunPlan, *, resume: bool, argv: list[str]) -> None:
             raise QdError(f"{plan.run_dir}: no run to resume (no run.toml)")
         hold_run_lock(plan.run_dir, argv)  # one writer per run (lock.py)
         check_run_dir(plan, resume=True)
+        remove_stale_temps(plan.run_dir)  # a kill mid-write left them; we are the writer
         return
     claim_new_run_dir(plan.run_dir, argv)
     run = {
