@@ -313,3 +313,72 @@ def test_stale_temporaries_are_removed_and_nothing_else(tmp_path, outside):
     removed = remove_stale_temps(tmp_path)
     assert sorted(removed) == sorted([*stale, seed / ".evals.parquet.z.tmp"])
     assert all(p.exists() for p in kept) and outside.read_text() == "precious\n"
+
+
+# ------------------------------------------------------- refused starts leave nothing behind
+
+
+def _plan(tmp_path, **sets):
+    from qdcli.config import load_config, override
+    from qdcli.run.planning.plan import plan_training
+
+    cfg = load_config("quick")
+    if sets:
+        cfg = override(cfg, sets)
+    return plan_training(cfg, "train", tmp_path / "results" / "r", (0,))
+
+
+def test_a_wad_that_is_no_wad_is_refused_before_the_run_folder_exists(tmp_path):
+    from qdcli.run.planning.plan import check_plan
+
+    bogus = tmp_path / "passwd"
+    bogus.write_text("root:x:0:0:root:/root:/bin/sh\n")
+    map_name = _plan(tmp_path).tasks[0].phases[0].maps[0]
+    plan = _plan(tmp_path, **{f"maps.{map_name}.wad": str(bogus)})
+    with pytest.raises(QdError, match="passwd: "):
+        check_plan(plan)
+    assert not (tmp_path / "results").exists()
+
+
+def test_a_refused_first_seconds_remove_the_new_run(tmp_path, monkeypatch):
+    from qdcli.run.workers import execute
+
+    def refuse(tasks, *args, **kwargs):
+        append_event(tasks[0].run_dir / "seed=0", "worker started")
+        raise QdError("map 'x': engine refused the map")
+
+    monkeypatch.setattr(execute, "run_tasks", refuse)
+    plan = _plan(tmp_path)
+    with pytest.raises(QdError, match="engine refused"):
+        execute.execute(plan, lambda p: None, resume=False, argv=["qd", "train"])
+    assert os.listdir(tmp_path / "results") == []
+    with pytest.raises(QdError, match="engine refused"):  # the same command again: no --resume
+        execute.execute(plan, lambda p: None, resume=False, argv=["qd", "train"])
+
+
+def test_a_run_with_results_is_kept_when_a_seed_fails(tmp_path, monkeypatch):
+    from qdcli.run.workers import execute
+
+    def fail_late(tasks, *args, **kwargs):
+        (tasks[0].run_dir / "seed=0").mkdir()
+        (tasks[0].run_dir / "seed=0" / "episodes.parquet").write_bytes(b"rows")
+        raise QdError("seed 0 failed")
+
+    monkeypatch.setattr(execute, "run_tasks", fail_late)
+    plan = _plan(tmp_path)
+    with pytest.raises(QdError, match="seed 0 failed"):
+        execute.execute(plan, lambda p: None, resume=False, argv=["qd", "train"])
+    assert (plan.run_dir / "run.toml").is_file()
+
+
+def test_a_failed_run_toml_write_leaves_no_folder(tmp_path, monkeypatch):
+    from qdcli.run.planning import run_dir
+
+    def full_disk(*args):
+        raise OSError(28, "No space left on device", "run.toml")
+
+    monkeypatch.setattr(run_dir, "write_run_toml", full_disk)
+    plan = _plan(tmp_path)
+    with pytest.raises(OSError, match="No space"):
+        run_dir.prepare_run_dir(plan, resume=False, argv=["qd"])
+    assert not plan.run_dir.exists()

@@ -272,14 +272,19 @@ def plan_evaluation(
 
 def check_plan(plan: RunPlan) -> None:
     """Refuse, before anything is written, what would stop a seed at its start: a map
-    whose WAD is missing, or starting weights without a module the run trains (or
-    trained with another feature grid), or an arbitrator the registry lacks."""
+    whose WAD is missing or is no WAD with its map, a --record path that is a file,
+    starting weights without a module the run trains (or trained with another feature
+    grid), or an arbitrator the registry lacks. (What only an engine can find, a map it
+    crashes on, stops the run's first seconds: execute.py then removes the new run.)"""
     cfg = plan.config
     arbitrators.rules(cfg.agent.arbitrator)
     maps: dict[str, MapConfig] = {}
     for task in plan.tasks:
         if isinstance(task, EvalTask):
             maps[task.map.name] = task.map
+            record = task.record_dir
+            if record is not None and record.exists() and not record.is_dir():
+                raise QdError(f"--record {record}: exists and is not a folder")
             continue
         for phase in task.phases:
             for name in (*phase.maps, phase.eval_map):
@@ -292,6 +297,7 @@ def check_plan(plan: RunPlan) -> None:
         wad = resolve_wad(m)
         if not wad.is_file():
             raise QdError(f"map {m.name!r}: no such WAD {wad}")
+        check_map_lump(wad, m.lump)  # a file that is no WAD (`wad = "/etc/passwd"`)
 
 
 def finished_seeds(run_dir: Path) -> tuple[int, ...]:

@@ -9,8 +9,10 @@ from pathlib import Path
 
 from qdcli.atomic import remove_stale_temps
 from qdcli.errors import QdError
-from qdcli.run.folder.lock import claim_new_run_dir, hold_run_lock
+from qdcli.run.folder.event_log import EVENTS_FILE
+from qdcli.run.folder.lock import LOCK_NAME, claim_new_run_dir, hold_run_lock, release_run_lock
 from qdcli.run.folder.run_toml import (
+    RUN_TOML,
     RunToml,
     git_commit,
     has_run_toml,
@@ -78,7 +80,55 @@ def prepare_run_dir(plan: RunPlan, *, resume: bool, argv: list[str]) -> None:
         remove_stale_temps(plan.run_dir)  # a kill mid-write left them; we are the writer
         return
     claim_new_run_dir(plan.run_dir, argv)
-    run = {
+    try:
+        write_run_toml(plan.run_dir, _run_table(plan, argv), plan.config)
+    except BaseException:  # a full disk: no half-made folder that can't start or resume
+        discard_unstarted_run(plan.run_dir)
+        raise
+
+
+# What a new run's folder holds before any seed has produced something: a refused
+# start (the engine refuses a map, a worker dies at once) leaves only these.
+_BEFORE_ANY_RESULT = {RUN_TOML, LOCK_NAME}
+_SEED_BEFORE_ANY_RESULT = {EVENTS_FILE}
+
+
+def discard_unstarted_run(run_dir: Path) -> bool:
+    """Remove a new run's folder if no seed has produced anything yet (only run.toml,
+    run.lock, seeds' events.log and stale temporaries in it), so that the same command
+    can be given again; returns whether it did. Anything else in it is kept."""
+    run_dir = Path(run_dir)
+    release_run_lock(run_dir)
+    try:
+        entries = list(run_dir.iterdir())
+        seeds = [e for e in entries if e.name.startswith("seed=") and e.is_dir()]
+        others = [e for e in entries if e not in seeds and not _is_temp(e)]
+        if any(e.name not in _BEFORE_ANY_RESULT or not e.is_file() for e in others):
+            return False
+        for seed in seeds:
+            if seed.is_symlink() or any(
+                f.name not in _SEED_BEFORE_ANY_RESULT and not _is_temp(f) for f in seed.iterdir()
+            ):
+                return False
+        for seed in seeds:
+            for f in seed.iterdir():
+                f.unlink()
+            seed.rmdir()
+        for e in entries:
+            if e not in seeds:
+                e.unlink()
+        run_dir.rmdir()
+    except OSError:
+        return False  # a read-only or vanished folder: left as it is
+    return True
+
+
+def _is_temp(path: Path) -> bool:
+    return path.name.startswith(".") and path.name.endswith(".tmp") and not path.is_dir()
+
+
+def _run_table(plan: RunPlan, argv: list[str]) -> dict:
+    return {
         "name": plan.run_dir.name,
         "method": plan.method,
         "seeds": [t.seed for t in plan.tasks],
@@ -89,4 +139,3 @@ def prepare_run_dir(plan: RunPlan, *, resume: bool, argv: list[str]) -> None:
         "versions": package_versions(),
         **plan.meta,
     }
-    write_run_toml(plan.run_dir, run, plan.config)
