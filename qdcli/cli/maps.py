@@ -37,9 +37,10 @@ def build(
         typer.Option(help="Folder for the built WADs (default: beside their sources)."),
     ] = None,
 ) -> None:
-    """Build every map from SRC/<name>.toml into OUT/<name>.wad and check it loads."""
-    for path in maps.build_all(out, src_dir=src):
-        check_map(path, maps.LUMP)
+    """Build every map from SRC/<name>.toml into OUT/<name>.wad and check it loads.
+
+    Every map is built and loaded by the engine before any WAD is replaced."""
+    for path in maps.build_all(out, src_dir=src, check=check_map):
         typer.echo(f"built {path}")
 
 

@@ -8,10 +8,13 @@ deterministic, so the committed WADs can be compared byte for byte with a rebuil
 from __future__ import annotations
 
 import math
+import shutil
+import tempfile
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 
-from qdcli.atomic import write_bytes
+from qdcli.atomic import publish, write_bytes
 from qdcli.data import map_source_names, maps_dir
 from qdcli.errors import QdError
 from qdcli.world import decorate
@@ -130,16 +133,41 @@ def build_map(name: str, src_dir: str | Path | None = None) -> bytes:
 
 
 def build_all(
-    out_dir: str | Path | None = None, names=None, src_dir: str | Path | None = None
+    out_dir: str | Path | None = None,
+    names=None,
+    src_dir: str | Path | None = None,
+    *,
+    check: Callable[[Path, str], None] | None = None,
 ) -> list[Path]:
     """Build every map of `src_dir` (default: the shipped maps) into out_dir/<name>.wad
-    (default: beside its source); returns the paths written."""
-    out = []
-    for name in names or map_source_names(Path(src_dir or MAP_SOURCES_DIR)):
-        path = Path(out_dir or src_dir or MAP_SOURCES_DIR) / f"{name}.wad"
-        write_bytes(path, build_map(name, src_dir))
-        out.append(path)
-    return out
+    (default: beside its source); returns the paths written.
+
+    Nothing is replaced until every map is built and checked: the WADs are written to a
+    temporary folder beside the targets, `check(wad, lump)` (e.g. engine.check_map) runs
+    on each there, and only then are they renamed into place, so a bad source or a map
+    the engine refuses leaves every existing WAD as it was."""
+    names = list(names or map_source_names(Path(src_dir or MAP_SOURCES_DIR)))
+    built = {name: build_map(name, src_dir) for name in names}  # every source checked first
+    out = Path(out_dir or src_dir or MAP_SOURCES_DIR)
+    out.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=".qd-maps-", dir=out))
+    try:
+        for name, data in built.items():
+            wad = staging / f"{name}.wad"
+            write_bytes(wad, data)
+            if check is not None:
+                try:
+                    check(wad, LUMP)
+                except QdError as err:  # named as the WAD it would have replaced
+                    text = str(err).replace(str(wad), str(out / f"{name}.wad"))
+                    raise QdError(f"{text}; no WAD was replaced") from None
+        paths = []
+        for name in built:
+            publish(staging / f"{name}.wad", out / f"{name}.wad")
+            paths.append(out / f"{name}.wad")
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return paths
 
 
 def map_summary(name: str, src_dir: str | Path | None = None) -> dict:

@@ -6,14 +6,22 @@ things (items and monsters by kind at fixed spots), player start spots, the mons
 spawner's spots, and the in-map rules (player start health and shells, drains, the
 spawner, what ends the map). Distances are map units, angles degrees
 counter-clockwise from east. Every mistake raises QdError naming the file.
+
+Limits: every coordinate is within ±COORD_LIMIT (16384) map units. The engine keeps
+positions as 16.16 fixed-point numbers (±32767 units), and differences of two positions
+(line lengths, distances, the blockmap's extent) must fit too, so a map spans at most
+32768 units along each axis; a larger one loads but makes the engine spin or misbehave
+(a room of [-40000, -40000, 40000, 40000] did). A polygon has at most MAX_POINTS
+points and a source at most MAX_ROOMS rooms: the checks that walls do not cross are
+quadratic in them.
 """
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from qdcli.bounded import loads_toml, read_text_bounded
 from qdcli.errors import QdError
 from qdcli.world.decorate import DRAINS, Drain, Spawner
 from qdcli.world.udmf import Point, Room, Sector, signed_area
@@ -28,6 +36,9 @@ ITEM_ACTORS = {
 }
 MONSTER_ACTORS = {"imp": "DoomImp", "passive_imp": "PassiveImp"}
 ENDS = ("all_items", "all_monsters", "none")
+COORD_LIMIT = 16384
+MAX_POINTS = 256
+MAX_ROOMS = 256
 
 
 @dataclass(frozen=True)
@@ -172,6 +183,12 @@ class _Reader:
         ok = isinstance(value, list) and len(value) in (2, n)
         if not ok or not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
             self.fail(f"'{key}' entries must be [x, y] integers (map units), got {value!r}")
+        coords = value if key == "rect" else value[:2]  # a third value is an angle
+        if any(abs(v) > COORD_LIMIT for v in coords):
+            self.fail(
+                f"'{key}' {value!r}: coordinates must be within ±{COORD_LIMIT} map units "
+                "(the engine's fixed-point limit for a map's extent)"
+            )
         return tuple(value) + (0,) * (n - len(value))
 
     def polygon(self, t: _Reader) -> tuple[Point, ...]:
@@ -181,6 +198,8 @@ class _Reader:
                 t.fail(f"rect {[x0, y0, x1, y1]} must be [xmin, ymin, xmax, ymax]")
             return ((x0, y0), (x1, y0), (x1, y1), (x0, y1))
         pts = t.get("polygon", list)
+        if len(pts) > MAX_POINTS:
+            t.fail(f"polygon has {len(pts)} points, at most {MAX_POINTS}")
         poly = tuple(self.point(p, "polygon") for p in pts)
         if len(poly) > 1 and poly[0] == poly[-1]:
             poly = poly[:-1]  # an explicitly closed ring
@@ -200,10 +219,16 @@ def load_source(path: str | Path) -> MapSource:
     """Parse and validate one map source file."""
     path = Path(path)
     try:
-        raw = tomllib.loads(path.read_text())
+        text = read_text_bounded(path)
     except FileNotFoundError:
         raise QdError(f"{path}: map source not found") from None
-    except tomllib.TOMLDecodeError as err:
+    except OSError as err:
+        raise QdError(f"{path}: cannot read the map source ({err.strerror})") from None
+    except ValueError as err:  # random bytes, a device, a huge file
+        raise QdError(f"{path}: {err}, not a map source") from None
+    try:
+        raw = loads_toml(text)
+    except ValueError as err:  # tomllib.TOMLDecodeError too
         raise QdError(f"{path}: not valid TOML: {err}") from None
     top = _Reader(path, raw)
     known = {"purpose", "notes", "player", "rooms", "items", "monsters", "spawner", "drains"}
@@ -213,6 +238,8 @@ def load_source(path: str | Path) -> MapSource:
             top.fail(f"unknown key '{key}' (known: {', '.join(sorted(known))})")
 
     rooms, names = [], []
+    if len(top.get("rooms", list)) > MAX_ROOMS:
+        top.fail(f"more than {MAX_ROOMS} rooms")
     for i, r in enumerate(top.get("rooms", list)):
         t = top.sub(f"rooms[{i}]", r)
         outline = top.polygon(t)
