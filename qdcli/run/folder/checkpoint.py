@@ -86,6 +86,8 @@ def _check(ckpt: Checkpoint) -> None:
         raise ValueError(f"done = {ckpt.done!r}")
     if ckpt.agent is not None and not isinstance(ckpt.agent, dict):
         raise ValueError("agent state is not a table")
+    if not isinstance(ckpt.finished, dict):
+        raise ValueError("finished weights are not a table")
     for name, w in ckpt.finished.items():
         if not isinstance(w, np.ndarray) or w.dtype != np.float64 or w.ndim != 2:
             raise ValueError(f"finished weights of {name!r}")
