@@ -3,12 +3,13 @@ with `base` files merged), and dotted-key overrides of one, each validated."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from qdcli.bounded import loads_toml, read_text_bounded
-from qdcli.config.checking import MAX_SEEDS, _show, _Table
+from qdcli.config.checking import MAX_COUNT, MAX_SEEDS, _show, _Table
 from qdcli.config.experiment_grid import (
     _experiment,
     _settings_origin,
@@ -125,6 +126,8 @@ def override(cfg: Config, changes: dict[str, object], *, origin: str = "override
         new_steps = changes.get(f"methods.{name}.steps")
         if isinstance(new_steps, bool) or not isinstance(new_steps, int | float):
             continue  # not changed, or a bad value that validation will name
+        if not math.isfinite(new_steps) or abs(new_steps) > MAX_COUNT:
+            continue  # nor rescaled: validation names it
         for sched in ("alpha", "epsilon"):
             if f"methods.{name}.{sched}" in changes or f"methods.{name}.{sched}.steps" in changes:
                 continue
