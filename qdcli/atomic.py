@@ -57,15 +57,15 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> None:
         raise
 
 
-def remove_stale_temps(folder: str | os.PathLike, depth: int = 1) -> list[Path]:
+def remove_stale_temps(folder: str | os.PathLike) -> list[Path]:
     """Remove the temporaries `write_bytes` leaves behind when killed mid-write
-    (`.<name>.<random>.tmp`) in `folder` and its subfolders `depth` levels down; only
-    call it while no other writer can be writing there (a run's lock). Returns them."""
+    (`.<name>.<random>.tmp`) in `folder` and its subfolders (not through a linked one);
+    only call it while no other writer can be writing there (a run's lock)."""
     folder = Path(folder)
-    patterns = [".*.tmp", *("/".join(["*"] * d + [".*.tmp"]) for d in range(1, depth + 1))]
+    places = [folder, *(d for d in folder.iterdir() if d.is_dir() and not d.is_symlink())]
     removed = []
-    for pattern in patterns:
-        for path in folder.glob(pattern):
+    for place in places:
+        for path in place.glob(".*.tmp"):
             if path.is_symlink() or path.is_file():  # a link is removed, never followed
                 path.unlink(missing_ok=True)
                 removed.append(path)

@@ -12,12 +12,18 @@ import time
 from pathlib import Path
 
 from qdcli.atomic import append_line
+from qdcli.errors import QdError
 
 EVENTS_FILE = "events.log"
 
 
 def append_event(seed_folder: Path, text: str) -> None:
-    """Append one timestamped line (creating the seed folder if needed)."""
+    """Append one timestamped line (creating the seed folder if needed); never through a
+    link, neither as events.log nor as the seed folder."""
+    if seed_folder.is_symlink():
+        raise QdError(
+            f"{seed_folder}: a symbolic link, not a seed folder; qd writes only into its own"
+        )
     seed_folder.mkdir(parents=True, exist_ok=True)
     append_line(seed_folder / EVENTS_FILE, f"{time.strftime('%Y-%m-%d %H:%M:%S')} {text}")
 

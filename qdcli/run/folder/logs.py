@@ -100,7 +100,7 @@ def make_seed_dir(run_dir: Path, seed: int) -> Path:
     refused, since every file of the seed would be written into the link's target."""
     folder = seed_dir(run_dir, seed)
     if folder.is_symlink():
-        raise QdError(f"{folder}: a symbolic link, not a seed folder; qd writes only into its own")
+        raise QdError(f"{folder}: a symbolic link, not a seed folder; qd writes only in its own")
     folder.mkdir(parents=True, exist_ok=True)
     return folder
 
