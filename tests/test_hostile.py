@@ -382,3 +382,30 @@ def test_a_failed_run_toml_write_leaves_no_folder(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="No space"):
         run_dir.prepare_run_dir(plan, resume=False, argv=["qd"])
     assert not plan.run_dir.exists()
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        lambda s: s["rng"]["state"].update(state="x"),
+        lambda s: s["rng"].update(state="not a table"),
+        lambda s: s.update(action="1"),
+        lambda s: s.update(action=99),
+        lambda s: s.update(features=[["a"]] * len(s["module_names"])),
+    ],
+)
+def test_a_corrupt_agent_state_is_one_line(change):
+    import numpy as np
+
+    from qdcli.agent.build import build_agent
+    from qdcli.agent.modules import build_modules
+    from qdcli.config import load_config
+
+    cfg = load_config("quick")
+    modules = build_modules(cfg.modules, cfg.module_names, cfg.game.fov, False)
+    state = build_agent(cfg, modules, np.random.default_rng(0)).state_dict()
+    change(state)
+    agent = build_agent(cfg, modules, np.random.default_rng(0))
+    with pytest.raises(QdError, match="agent checkpoint") as err:
+        agent.load_state_dict(state)
+    assert "\n" not in str(err.value)
