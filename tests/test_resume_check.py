@@ -71,3 +71,36 @@ def test_a_finished_run_with_a_phase_in_progress_is_refused():
 def test_check_checkpoint_is_one_line_naming_the_file():
     with pytest.raises(QdError, match=r"^ck.npz: checkpoint does not fit this run's plan \("):
         check_checkpoint(replace(MID, done=True), TASK, Path("ck.npz"))
+
+
+@pytest.mark.engine
+@pytest.mark.parametrize("method", ["pretrain", "rotate"])
+def test_every_checkpoint_of_a_real_run_is_a_point_of_its_plan(tmp_path, monkeypatch, method):
+    """The invariants resume_check.py checks hold at every save of a real run (phases,
+    evaluations, rotation), so that no real resume is ever refused by them."""
+    from typer.testing import CliRunner
+
+    from qdcli.cli.app import app
+    from qdcli.run.loop import seed_loop
+
+    saved, problems = [], []
+
+    def checked_save(self, st, agent):
+        real_save_state(self, st, agent)
+        from qdcli.run.folder.checkpoint import load_checkpoint
+
+        ckpt = load_checkpoint(self.ckpt_path)
+        saved.append(ckpt)
+        problems.append(checkpoint_problem(ckpt, self.task))
+
+    real_save_state = seed_loop._Seed.save_state
+    monkeypatch.setattr(seed_loop._Seed, "save_state", checked_save)
+    steps = "150" if method == "pretrain" else "600"
+    result = CliRunner().invoke(app, [
+        method, "--config", "quick", "--results", str(tmp_path), "--name", "r", "--seeds", "1",
+        "--steps", steps, "--eval-every", "100", "--eval-episodes", "1",
+        "--checkpoint-every", "50", "--workers", "1",
+    ])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert len(saved) >= 3 and saved[-1].done
+    assert problems == [None] * len(saved)
