@@ -212,7 +212,7 @@ def render(cfg: Config, console: Console, method: str | None = None) -> None:
     """Print the config as tables: everything, or one method and what it uses."""
     if method is not None and method not in cfg.methods:
         raise QdError(f"unknown method {method!r} (known: {', '.join(cfg.methods)})")
-    console.print(str(cfg.source), style="bold", markup=False)
+    console.print(Text(str(cfg.source), style="bold"))
     console.print(_kv_table("settings (the --set keys)", settings(cfg)))
     if method is None:
         methods = list(cfg.methods.values())
@@ -257,5 +257,5 @@ def show(
         typer.echo(dump_config(cfg), nl=False)
         return
     # Wide enough for the tables when piped or captured (rich falls back to 80 columns).
-    console = Console(width=None if sys.stdout.isatty() else 120)
+    console = Console(markup=False, width=None if sys.stdout.isatty() else 120)
     render(cfg, console, method)

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 from rich.table import Table
+from rich.text import Text
 
 from qdcli.config import DEFAULT_CONFIG
 from qdcli.data import map_source_names
@@ -35,11 +36,12 @@ def build(
         typer.Option(help="Folder for the built WADs (default: beside their sources)."),
     ] = None,
 ) -> None:
-    """Build every map from SRC/<name>.toml into OUT/<name>.wad and check it loads."""
+    """Build every map from SRC/<name>.toml into OUT/<name>.wad and check it loads.
+
+    Every map is built and loaded by the engine before any WAD is replaced."""
     from qdcli.world.engine import check_map  # vizdoom: only where a map is checked
 
-    for path in maps.build_all(out, src_dir=src):
-        check_map(path, maps.LUMP)
+    for path in maps.build_all(out, src_dir=src, check=check_map):
         typer.echo(f"built {path}")
 
 
@@ -57,13 +59,13 @@ def list_maps(
     from qdcli.config import load_config
 
     rules = load_config(config).maps
-    console = Console()
+    console = Console(markup=False)
     sources = map_source_names(src)
     # The config's maps in its order, then any other source in the folder.
     for name in [*(m for m in rules if m in sources), *(m for m in sources if m not in rules)]:
         s = maps.map_summary(name, src)
         table = Table(
-            title=f"[bold]{name}[/bold]",
+            title=Text(name, style="bold"),
             title_justify="left",
             show_header=False,
             box=None,

@@ -17,11 +17,15 @@ Units: steps are learning steps (one step = `game.frameskip` tics), timeouts are
 from __future__ import annotations
 
 from qdcli.config.checking import (  # noqa: F401
+    MAX_COUNT,
+    MAX_SEED,
+    MAX_SEEDS,
     RESOLUTIONS,
 )
 from qdcli.config.experiment_grid import (  # noqa: F401
     EXPERIMENT_METHODS,
     FINETUNE_METHODS,
+    is_run_name,
 )
 from qdcli.config.overrides import (  # noqa: F401
     parse_set,

@@ -6,7 +6,7 @@ from __future__ import annotations
 import re
 from typing import Any
 
-from qdcli.config.checking import _Table
+from qdcli.config.checking import MAX_SEEDS, _Table
 from qdcli.config.schema import (
     METHOD_NAMES,
     ExperimentConfig,
@@ -22,9 +22,16 @@ _UNSETTABLE = {"experiment": "the grid is not a run's setting", "meta": "provena
 _RUN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 
+def is_run_name(text: str) -> bool:
+    """Whether `text` is one folder name for a run: no `/`, not `.` or `..`, no leading
+    dot or dash (a run folder is always inside its results folder), at most 200
+    characters (file systems allow 255 bytes; a run's temporary files add to it)."""
+    return len(text) <= 200 and bool(_RUN_NAME.fullmatch(text))
+
+
 def _run_name(t: _Table, name: str, what: str) -> str:
     value = t.string(name)
-    if not _RUN_NAME.fullmatch(value):
+    if not is_run_name(value):
         t.fail(name, f"must be a {what} (letters, digits, _ . -), got {value!r}")
     return value
 
@@ -83,7 +90,7 @@ def _experiment_run(
     return ExperimentRun(
         name=name,
         method=method,
-        seeds=t.integer("seeds", lo=1, default=seeds),
+        seeds=t.integer("seeds", lo=1, hi=MAX_SEEDS, default=seeds),
         steps=t.integer("steps", lo=0) if "steps" in t.data else None,
         modules=t.strings("modules", choices=module_names, what="module", nonempty=True)
         if "modules" in t.data
@@ -101,7 +108,7 @@ def _experiment(
 ) -> ExperimentConfig:
     t.only("name", "seeds", "steps_per_s", "eval_episode_steps", "runs")
     name = _run_name(t, "name", "folder name")
-    seeds = t.integer("seeds", lo=1, default=seeds)
+    seeds = t.integer("seeds", lo=1, hi=MAX_SEEDS, default=seeds)
     steps_per_s = t.number("steps_per_s", above=0, default=1000.0)
     eval_episode_steps = t.integer("eval_episode_steps", lo=1, default=500)
     tables = t.tables("runs")

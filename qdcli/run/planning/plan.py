@@ -18,7 +18,7 @@ from pathlib import Path
 
 from qdcli.agent import arbitrators
 from qdcli.agent.weights import check_compatible, load_weights
-from qdcli.config import Config, MapConfig, ScoreRule
+from qdcli.config import MAX_SEED, MAX_SEEDS, Config, MapConfig, ScoreRule
 from qdcli.errors import QdError
 from qdcli.run.folder.logs import seed_dir
 from qdcli.run.loop.evaluation import check_eval_task
@@ -84,7 +84,13 @@ def plan_cost(plan: RunPlan) -> PlanCost:
 
 
 def seeds_from(n: int | None, seed_list: str | None, default: int) -> tuple[int, ...]:
-    if seed_list:
+    """The run's seeds: --seed-list's, else 0..N-1 of --seeds, else of the config's
+    count. Giving both options is refused: which one meant the run is not knowable."""
+    if seed_list is not None and n is not None:
+        raise QdError(f"--seeds {n} and --seed-list {seed_list!r}: give one of them")
+    if seed_list is not None:
+        if len(seed_list) > 12 * MAX_SEEDS:
+            raise QdError(f"--seed-list: more than {MAX_SEEDS} seeds")
         try:
             seeds = tuple(int(s) for s in seed_list.split(",") if s.strip())
         except ValueError:
@@ -92,10 +98,12 @@ def seeds_from(n: int | None, seed_list: str | None, default: int) -> tuple[int,
             raise QdError(msg) from None
         if not seeds or any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
             raise QdError(f"--seed-list: need distinct non-negative seeds, got {seed_list!r}")
+        if len(seeds) > MAX_SEEDS or max(seeds) > MAX_SEED:
+            raise QdError(f"--seed-list: at most {MAX_SEEDS} seeds, each <= {MAX_SEED}")
         return seeds
     n = default if n is None else n
-    if n < 1:
-        raise QdError(f"--seeds: must be >= 1, got {n}")
+    if not 1 <= n <= MAX_SEEDS:
+        raise QdError(f"--seeds: must be 1..{MAX_SEEDS}, got {n}")
     return tuple(range(n))
 
 
@@ -271,14 +279,19 @@ def plan_evaluation(
 
 def check_plan(plan: RunPlan) -> None:
     """Refuse, before anything is written, what would stop a seed at its start: a map
-    whose WAD is missing, or starting weights without a module the run trains (or
-    trained with another feature grid), or an arbitrator the registry lacks."""
+    whose WAD is missing or is no WAD with its map, a --record path that is a file,
+    starting weights without a module the run trains (or trained with another feature
+    grid), or an arbitrator the registry lacks. (What only an engine can find, a map it
+    crashes on, stops the run's first seconds: execute.py then removes the new run.)"""
     cfg = plan.config
     arbitrators.rules(cfg.agent.arbitrator)
     maps: dict[str, MapConfig] = {}
     for task in plan.tasks:
         if isinstance(task, EvalTask):
             maps[task.map.name] = task.map
+            record = task.record_dir
+            if record is not None and record.exists() and not record.is_dir():
+                raise QdError(f"--record {record}: exists and is not a folder")
             continue
         for phase in task.phases:
             for name in (*phase.maps, phase.eval_map):
@@ -291,12 +304,13 @@ def check_plan(plan: RunPlan) -> None:
         wad = resolve_wad(m)
         if not wad.is_file():
             raise QdError(f"map {m.name!r}: no such WAD {wad}")
+        check_map_lump(wad, m.lump)  # a file that is no WAD (`wad = "/etc/passwd"`)
 
 
 def finished_seeds(run_dir: Path) -> tuple[int, ...]:
-    return tuple(
-        sorted(int(p.parent.name.split("=")[1]) for p in Path(run_dir).glob("seed=*/weights.npz"))
-    )
+    """The seeds with a weights.npz (folders seed=<k>, k a whole number; others ignored)."""
+    found = (p.parent.name.split("=", 1)[1] for p in Path(run_dir).glob("seed=*/weights.npz"))
+    return tuple(sorted(int(k) for k in found if k.isdigit() and k.isascii()))
 
 
 def custom_map(wad: Path, lump: str, like: MapConfig) -> MapConfig:
