@@ -252,7 +252,7 @@ def latest_evaluation(run_dir: Path, seeds: list[int]) -> tuple[float, int] | No
     means = []
     for seed in seeds:
         path = log_path(run_dir, seed, EVALS)
-        rows = read_log(path) if path.is_file() else []
+        rows = read_log(path, EVALS) if path.is_file() else []
         if not rows:
             continue
         key = (rows[-1].get("phase"), rows[-1].get("eval_index"))  # rows come in order
