@@ -9,7 +9,7 @@ from same_run import assert_same_run
 from typer.testing import CliRunner
 
 from qdcli.cli.app import app
-from qdcli.run.folder.logs import read_log
+from qdcli.run.folder.logs import EVALS, read_log
 from qdcli.run.loop.eval_pool import share_spare_workers
 from qdcli.run.loop.tasks import EvalTask, SeedTask
 from qdcli.run.workers.backends import available_cores
@@ -47,8 +47,8 @@ def test_offloaded_evaluations_give_the_inline_rows(tmp_path):
     events = (offloaded / "seed=0" / "events.log").read_text()
     assert "evaluations on 1 spare worker(s)" in events
     assert "spare worker" not in (inline / "seed=0" / "events.log").read_text()
-    a = read_log(inline / "seed=0" / "evals.parquet")
-    b = read_log(offloaded / "seed=0" / "evals.parquet")
+    a = read_log(inline / "seed=0" / "evals.parquet", EVALS)
+    b = read_log(offloaded / "seed=0" / "evals.parquet", EVALS)
     assert [(r["eval_index"], r["train_step"], r["eval_episode"]) for r in a] == [
         (i, step, e) for i, step in enumerate([0, 300, 600, 700]) for e in range(2)
     ]
