@@ -5,10 +5,12 @@ BIN := $(VENV)/bin
 
 .PHONY: setup demo test lint clean
 
+# --no-compile: no bytecode for the thousands of files never imported (ray, scipy, pandas):
+# 28 s instead of 80 s here; Python compiles what it imports, once.
 $(BIN)/qd: pyproject.toml setup.py qdcli-gymnasium.pth
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev,video,ray,mo]'
+	$(BIN)/pip install --quiet --no-compile -e '.[dev,video,ray,mo]'
 	touch $@
 
 setup: $(BIN)/qd

@@ -53,7 +53,8 @@ def _label_axes(
     ax.tick_params(labelsize=TICK_SIZE)
     if steps:
         # Steps run into the millions; one "1e6" offset reads better than 7-digit ticks.
-        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4), useMathText=True)
+        # (plain text: mathtext tick labels made drawing a figure 2-3x slower, SVG most)
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4), useMathText=False)
     ax.grid(True, alpha=0.3)
     if any(not h.get_label().startswith("_") for h in ax.get_legend_handles_labels()[0]):
         ax.legend(loc="best", frameon=False, fontsize=LEGEND_SIZE)
