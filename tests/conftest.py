@@ -9,6 +9,12 @@ from qdcli.world.engine import create_game
 from qdcli.world.map_build import MAP_SOURCES_DIR
 
 
+def pytest_collection_modifyitems(items):
+    """Engine tests first (stable within each kind): run on several workers
+    (pytest-xdist), the long ones then start early and the quick ones fill the end."""
+    items.sort(key=lambda item: item.get_closest_marker("engine") is None)
+
+
 @pytest.fixture(autouse=True)
 def _core_slots_of_its_own(tmp_path_factory, monkeypatch):
     """Each test's qd processes take core slots in a folder of the test's own: a test

@@ -7,56 +7,55 @@ import json
 import subprocess
 import sys
 
-import pytest
-
 HEAVY = ("numba", "pandas", "pyarrow", "scipy", "matplotlib", "vizdoom", "tensorboardX")
 
+# Each command line in turn, in one fresh interpreter: after each, which heavy module is
+# loaded (one that an earlier command loaded would show after every later one too).
 PROBE = """
-import json, sys
+import contextlib, io, json, sys
 from qdcli.cli.app import app
-try:
-    app(sys.argv[1:], prog_name="qd")
-except SystemExit as end:
-    code = end.code
-heavy = sorted(m for m in {heavy!r} if m in sys.modules)
-print(json.dumps({{"code": code, "heavy": heavy}}), file=sys.stderr)
+results = []
+for argv in json.loads(sys.argv[1]):
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
+        try:
+            app(argv, prog_name="qd")
+        except SystemExit as end:
+            code = end.code
+    heavy = sorted(m for m in {heavy!r} if m in sys.modules)
+    results.append({{"code": code, "heavy": heavy, "out": out.getvalue()}})
+print(json.dumps(results))
 """
 
 
-def run_probe(*args: str) -> tuple[dict, str]:
+def run_probe(*argvs: list[str]) -> list[dict]:
     proc = subprocess.run(
-        [sys.executable, "-c", PROBE.format(heavy=HEAVY), *args],
+        [sys.executable, "-c", PROBE.format(heavy=HEAVY), json.dumps(argvs)],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
-    *lines, last = proc.stderr.strip().splitlines()
-    return json.loads(last), proc.stdout + "\n".join(lines)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout)
 
 
-@pytest.mark.parametrize(
-    "args",
-    [
-        ("--version",),
-        ("-h",),
-        ("train", "-h"),
-        ("experiment", "run", "-h"),
-        ("maps", "-h"),
-        ("config", "show", "-h"),
-        ("evaluate", "-h"),
-    ],  # fmt: skip
-)
-def test_help_and_version_import_nothing_heavy(args):
-    result, out = run_probe(*args)
-    assert result == {"code": 0, "heavy": []}, out
-    assert "<bool>" not in out  # a flag takes no value
+def test_help_and_version_import_nothing_heavy():
+    argvs = [["--version"], ["-h"], ["train", "-h"], ["experiment", "run", "-h"],
+             ["maps", "-h"], ["config", "show", "-h"], ["evaluate", "-h"]]  # fmt: skip
+    for argv, result in zip(argvs, run_probe(*argvs), strict=True):
+        assert (result["code"], result["heavy"]) == (0, []), (argv, result)
+        assert "<bool>" not in result["out"], argv  # a flag takes no value
 
 
 def test_a_wrong_config_is_one_line_before_the_heavy_imports(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('base = "quick"\n[agent]\ngamma = 7\n')
-    result, out = run_probe("train", "--config", str(bad), "--dry-run")
-    assert result == {"code": 2, "heavy": []}, out
-    assert out.strip().startswith("qd: error: ") and "agent.gamma" in out
-    result, out = run_probe("train", "--config", "quick", "--set", "agent.gama=1", "--dry-run")
-    assert result == {"code": 2, "heavy": []} and "agent.gama" in out, out
-    result, out = run_probe("experiment", "run", str(bad), "--dry-run")
-    assert result == {"code": 2, "heavy": []} and "agent.gamma" in out, out
+    argvs = [
+        ["train", "--config", str(bad), "--dry-run"],
+        ["train", "--config", "quick", "--set", "agent.gama=1", "--dry-run"],
+        ["experiment", "run", str(bad), "--dry-run"],
+    ]
+    for argv, result, problem in zip(
+        argvs, run_probe(*argvs), ("agent.gamma", "agent.gama", "agent.gamma"), strict=True
+    ):
+        assert (result["code"], result["heavy"]) == (2, []), (argv, result)
+        lines = result["out"].strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("qd: error: ") and problem in lines[0]

@@ -256,7 +256,7 @@ def test_a_tiny_grid_runs_end_to_end_skips_and_resumes(tmp_path):
     names = ["pretrain", "train", "finetune", "pretrained_only"]  # dependency order
     assert _status(path, results) == {n: ("missing", {0: "missing", 1: "missing"}) for n in names}
 
-    code, out = qd("experiment", "run", path, "--results", results, "--workers", "2", *OPTS)
+    code, out = qd("experiment", "run", path, "--results", results, "--workers", "1", *OPTS)
     assert code == 0, out
     assert "estimated" in out and "2 cores available" in out
     # Pretrain first, finetune and the pretrained-only evaluation after it.
@@ -282,7 +282,8 @@ def test_a_tiny_grid_runs_end_to_end_skips_and_resumes(tmp_path):
 
     # A second invocation skips every complete run and changes no log.
     logs = {p: p.stat().st_mtime_ns for p in root.glob("*/seed=*/*.parquet")}
-    code, out = qd("experiment", "run", path, "--results", results, *OPTS)
+    # (--no-plot from here on: the figures are drawn, and checked, once above)
+    code, out = qd("experiment", "run", path, "--results", results, "--no-plot", *OPTS)
     assert code == 0, out
     assert all(f"{n}: complete (2 seeds), skipped" in out for n in names)
     assert {p: p.stat().st_mtime_ns for p in root.glob("*/seed=*/*.parquet")} == logs
@@ -313,7 +314,8 @@ def test_a_tiny_grid_runs_end_to_end_skips_and_resumes(tmp_path):
     code, out = qd("experiment", "run", path, "--results", results, *OPTS)
     assert code == 2
     assert "partial run (1/2 seeds finished); continue it with --resume" in out
-    code, out = qd("experiment", "run", path, "--results", results, "--resume", *OPTS)
+    code, out = qd("experiment", "run", path, "--results", results, "--resume", "--no-plot",
+                   *OPTS)  # fmt: skip
     assert code == 0, out
     assert _status(path, results) == {n: ("done", {0: "done", 1: "done"}) for n in names}
     again = pd.read_parquet(root / "finetune" / "seed=1" / "episodes.parquet")
@@ -321,7 +323,8 @@ def test_a_tiny_grid_runs_end_to_end_skips_and_resumes(tmp_path):
 
     # Other overrides than the runs on disk were made with: refused, nothing touched.
     code, out = qd("experiment", "run", path, "--results", results, "--steps", "300")
-    assert code == 2 and "was made with a different config" in out
+    assert code == 2
+    assert "made with another config (or --seeds/--steps/...): methods.pretrain.steps" in out
 
 
 EPSILON_STUDY = REPO / "experiments" / "epsilon_study.toml"

@@ -84,6 +84,7 @@ def _python(target: Path, cwd: Path, *args: str) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.wheel
 def test_the_wheel_runs_from_an_empty_folder(installed, tmp_path):
     where = _qd(installed, tmp_path, "--version")
     assert where.returncode == 0, where.stderr
@@ -187,6 +188,7 @@ except gym.error.Error as e:
 """
 
 
+@pytest.mark.wheel
 def test_the_wheel_installs_the_gymnasium_hook(venv_site, tmp_path):
     assert (venv_site / PTH).read_bytes() == (REPO / PTH).read_bytes()
     started = _venv_python(venv_site, tmp_path, "pass")
@@ -246,6 +248,7 @@ def test_gymnasium_imported_before_the_hook_installs(venv_site, tmp_path):
     assert made.stdout == "330 float\n"
 
 
+@pytest.mark.wheel
 def test_pip_uninstall_removes_the_hook_and_a_left_one_is_silent(wheel, tmp_path):
     site = _venv_with(wheel, tmp_path / "venv")
     python = site.parents[2] / "bin" / "python"

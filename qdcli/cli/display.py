@@ -209,3 +209,19 @@ def _fmt(x: float | None) -> str:
 def _fmt_eta(s: float) -> str:
     s = int(s)
     return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+def fitted_table(title: str, header: list[str], rows: list[list[str]], text: set[str]) -> Table:
+    """A table that fits a terminal down to 80 columns without cutting a number: the
+    columns not in `text` keep their width on one line; text folds onto more lines."""
+    table = Table(title=title)
+    for j, head in enumerate(header):
+        widest = max((len(row[j]) for row in rows), default=0)
+        is_text = head in text
+        table.add_column(
+            head, justify="left" if is_text else "right", no_wrap=not is_text,
+            overflow="fold", min_width=min(widest, 10) if is_text else max(widest, 1),
+        )  # fmt: skip
+    for row in rows:
+        table.add_row(*row)
+    return table

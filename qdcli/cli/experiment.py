@@ -189,15 +189,13 @@ def status(file: FileArg, episodes: GridEpisodesOpt = None, *, opts: Options) ->
     """Per run of the grid: seeds done, running (a checkpoint, not finished), missing;
     steps done and the latest evaluation, from what the seeds have flushed.
     Give the same overrides as to `qd experiment run`."""
-    from rich.table import Table
-
+    from qdcli.cli.display import fitted_table
     from qdcli.cli.launch import console
     from qdcli.run.planning.grid import grid_status, latest_evaluation
 
     grid = _grid(file, opts, episodes)
-    t = Table(title=f"experiment {grid.experiment.name} in {grid.root}")
-    for col in ("run", "method", "state", "done", "running", "missing", "steps", "eval"):
-        t.add_column(col, justify="left" if col in ("run", "method", "state") else "right")
+    header = ["run", "method", "state", "done", "running", "missing", "steps", "eval"]
+    cells = []
     for st in grid_status(grid):
         r = st.run
         steps_txt = (
@@ -206,7 +204,7 @@ def status(file: FileArg, episodes: GridEpisodesOpt = None, *, opts: Options) ->
             else (f"{st.steps_done:,}/{r.steps_per_seed * len(r.seeds):,}")
         )
         latest = latest_evaluation(r.run_dir, list(r.seeds))
-        t.add_row(
+        cells.append([
             r.name,
             r.method,
             st.state + (f": {st.conflict}" if st.conflict else ""),
@@ -215,7 +213,9 @@ def status(file: FileArg, episodes: GridEpisodesOpt = None, *, opts: Options) ->
             str(st.count("missing")),
             steps_txt,
             "" if latest is None else f"{latest[0]:.1f}",
-        )
+        ])  # fmt: skip
+    title = f"experiment {grid.experiment.name} in {grid.root}"
+    t = fitted_table(title, header, cells, text={"run", "method", "state"})
     console().print(t)
     typer.echo(
         "eval: the mean score of the seeds' latest evaluations, as flushed to their logs "

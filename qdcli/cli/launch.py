@@ -13,9 +13,8 @@ from dataclasses import dataclass
 
 import typer
 from rich.console import Console
-from rich.table import Table
 
-from qdcli.cli.display import RunDisplay
+from qdcli.cli.display import RunDisplay, fitted_table
 from qdcli.run.bench.speed import Speed
 from qdcli.run.folder.lock import hold_run_lock
 from qdcli.run.planning.plan import PlanCost, RunPlan, check_plan
@@ -60,13 +59,10 @@ def print_plan(
 ) -> float:
     """Print the plan's table and its estimate; returns the estimated seconds. Runs
     already done cost nothing; workers=None (ray): one wave of every seed."""
-    table = Table(title=title)
     with_after = any(r.after for r in rows)  # only grids have runs that start from others
-    columns = ("run", "method", "after", "seeds", "steps/seed", "eval eps/seed", "state", "est.")
-    for col in columns:
-        if col != "after" or with_after:
-            left = col in ("run", "method", "after", "state")
-            table.add_column(col, justify="left" if left else "right")
+    header = ["run", "method", *(["after"] if with_after else []), "seeds", "steps/seed",
+              "eval eps/seed", "state", "est."]  # fmt: skip
+    cells = []
     total = train_steps = eval_steps = 0.0
     for r in rows:
         c = r.cost
@@ -77,7 +73,7 @@ def print_plan(
             train_steps += c.seeds * c.steps_per_seed
             eval_steps += c.seeds * c.eval_episodes_per_seed * eval_episode_steps
         total += est
-        table.add_row(
+        cells.append([
             r.run,
             r.method,
             *((r.after,) if with_after else ()),
@@ -86,23 +82,31 @@ def print_plan(
             f"{c.eval_episodes_per_seed:,}",
             r.state,
             fmt_duration(est) if est else "",
-        )
+        ])  # fmt: skip
+    table = fitted_table(title, header, cells, text={"run", "method", "after", "state"})
     console().print(table)
     most = max((r.cost.seeds for r in rows), default=1)
     parallel = "every seed at once" if workers is None else f"{min(workers, most)} parallel seeds"
     cores = len(available_cores())
-    typer.echo(
+    say(
         f"estimated {fmt_duration(total)}: backend {backend}, {parallel}, "
         f"{cores} cores available here; "
         f"{speed.steps_per_s:,.0f} steps/s per worker ({speed.basis}); "
         f"an evaluation episode counted as {eval_episode_steps} steps"
     )
     if train_steps and eval_steps > train_steps:
-        typer.echo(
+        say(
             f"note: evaluation (about {eval_steps:,.0f} steps) costs more than the training "
             f"itself ({train_steps:,.0f} steps); --eval-every and --eval-episodes set how much"
         )
     return total
+
+
+def say(text: str) -> None:
+    """A long plain line: on a terminal wrapped between words (a terminal would cut a
+    word in two), to a file or pipe as one line."""
+    out = console()
+    out.print(text, soft_wrap=not out.is_terminal, highlight=False)
 
 
 def check(plan: RunPlan, *, resume: bool, hold: bool) -> None:

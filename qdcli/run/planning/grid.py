@@ -19,7 +19,7 @@ from pathlib import Path
 from qdcli.config import Config, ExperimentConfig, ExperimentRun, load_config, override
 from qdcli.errors import QdError
 from qdcli.run.folder.logs import EVALS, log_path, read_log, seed_dir
-from qdcli.run.folder.run_toml import has_run_toml, read_run_toml
+from qdcli.run.folder.run_toml import has_run_toml, read_run_toml, stored_form
 from qdcli.run.loop.tasks import evals_due
 from qdcli.run.planning.plan import (
     PlanCost,
@@ -30,7 +30,7 @@ from qdcli.run.planning.plan import (
     plan_evaluation,
     plan_training,
 )
-from qdcli.run.planning.run_dir import seed_progress
+from qdcli.run.planning.run_dir import first_difference, seed_progress
 
 SEED_STATES = ("done", "running", "missing")
 
@@ -224,7 +224,8 @@ def _conflict(run: GridRun) -> str | None:
     if stored.method != run.method:
         return f"holds a {stored.method!r} run, the grid says {run.method!r}"
     if stored.config_differs(run.config):
-        return "was made with a different config (or --seeds/--steps/... overrides)"
+        found = first_difference(stored.comparable_config, stored_form(run.config))
+        return f"made with another config (or --seeds/--steps/...): {found}"
     return None
 
 

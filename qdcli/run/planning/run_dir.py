@@ -58,15 +58,15 @@ def run_difference(stored: RunToml, plan: RunPlan) -> str | None:
             was, now = str(Path(was).resolve()), str(Path(now).resolve())
         if was != now:
             return f"{key} (run: {was!r}, now: {now!r})"
-    found = _first_difference(stored.comparable_config, stored_form(plan.config))
+    found = first_difference(stored.comparable_config, stored_form(plan.config))
     return f"config {found}" if found else None
 
 
-def _first_difference(stored: object, now: object, key: str = "") -> str | None:
+def first_difference(stored: object, now: object, key: str = "") -> str | None:
     """The first dotted key where two TOML-shaped values differ, with both values."""
     if isinstance(stored, dict) and isinstance(now, dict):
         for k in (*stored, *(k for k in now if k not in stored)):
-            found = _first_difference(stored.get(k), now.get(k), f"{key}.{k}" if key else k)
+            found = first_difference(stored.get(k), now.get(k), f"{key}.{k}" if key else k)
             if found:
                 return found
         return None
