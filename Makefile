@@ -23,10 +23,14 @@ demo: setup
 	$(BIN)/qd experiment run experiments/quick.toml --results results/demo --resume
 
 # The suite on every core (pytest-xdist): the engine tests are separate processes, so
-# two run side by side; worksteal evens out the long ones at the end.
+# two run side by side; worksteal evens out the long ones at the end. First one tiny real
+# run compiles the training step (numba's disk cache) and the modules' bytecode once,
+# where every test process of a fresh clone would compile them at the same time.
 test: setup
 	$(BIN)/ruff check qdcli tests
 	$(BIN)/lint-imports
+	d=$$(mktemp -d) && $(BIN)/qd train --config quick --seeds 1 --steps 50 --eval-every 0 \
+		--workers 1 --results $$d --name warm-up > /dev/null && rm -rf $$d
 	$(BIN)/pytest -n auto --dist worksteal
 
 clean:

@@ -54,13 +54,14 @@ def test_the_plan_is_printed_with_the_estimate_and_nothing_is_written(tmp_path, 
     code, out = qd("pretrain", "--module", "shooting", *PLAN, "--results", res)
     assert code == 0, out
     # 1000 steps + 3 evaluations (0, 500, 1000) x 2 episodes x 500 steps = 4000 steps per
-    # seed, 4 s at 1000 steps/s; 4 seeds on 2 workers: two waves, 8 s.
+    # seed, 4 s at 1000 steps/s, and a wave's start (6 s); 4 seeds on 2 workers: two
+    # waves, 20 s.
     row = re.search(
         r"│ (pretrain-shooting-\S+) +│ pretrain │ +4 │ +1,000 │ +6 │ new +│ (\S+) │", out
     )
-    assert row and row.group(2) == "0:00:08", out
+    assert row and row.group(2) == "0:00:20", out
     cache = tmp_path / "cache" / "qd" / "speed.json"
-    assert "estimated 0:00:08: backend local, 2 parallel seeds" in out
+    assert "estimated 0:00:20: backend local, 2 parallel seeds" in out
     assert "1,000 steps/s per worker (measured now (2000 steps on deathmatch_practice), " in out
     assert f"cached in {cache})" in out
     assert "note: evaluation (about 12,000 steps) costs more than the training itself " in out
@@ -71,7 +72,7 @@ def test_the_plan_is_printed_with_the_estimate_and_nothing_is_written(tmp_path, 
     assert code == 0, out
     assert measured == ["RES_160X120"]  # the cached measurement, not a new one
     assert "(measured on this machine " in out and f"cached in {cache})" in out
-    assert re.search(r"│ train-\S+ +│ train +│ +4 │ +1,000 │ +0 │ new +│ 0:00:02 │", out), out
+    assert re.search(r"│ train-\S+ +│ train +│ +4 │ +1,000 │ +0 │ new +│ 0:00:14 │", out), out
     assert "note:" not in out  # no evaluation: nothing to warn about
     assert not res.exists()
 

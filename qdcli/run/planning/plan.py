@@ -55,6 +55,13 @@ class RunPlan:
         return sum(task_work(t) for t in self.tasks)
 
 
+# What a wave of seeds spends before its first step: worker processes spawned, qd and
+# numba imported, the compiled step loaded, the engines started. Measured 7 s for two
+# workers on this 2-core machine (a 17 s estimate of a 25 s run without it); a constant,
+# since it is small beside any run worth estimating.
+WAVE_START_S = 6.0
+
+
 @dataclass(frozen=True)
 class PlanCost:
     """What one run plays per seed: the printed plan's numbers and its time estimate."""
@@ -65,10 +72,11 @@ class PlanCost:
 
     def seconds(self, workers: int | None, steps_per_s: float, eval_episode_steps: int) -> float:
         """Waves of `workers` seeds (None: one wave), each seed's learning steps plus its
-        evaluation episodes at `eval_episode_steps` steps each, at `steps_per_s`."""
+        evaluation episodes at `eval_episode_steps` steps each, at `steps_per_s`, and
+        each wave's start (WAVE_START_S)."""
         per_seed = self.steps_per_seed + self.eval_episodes_per_seed * eval_episode_steps
         waves = 1 if workers is None else math.ceil(self.seeds / max(1, workers))
-        return waves * per_seed / steps_per_s
+        return waves * (per_seed / steps_per_s + WAVE_START_S)
 
 
 def plan_cost(plan: RunPlan) -> PlanCost:
