@@ -47,8 +47,8 @@ def qd_command(results: Path, name: str, *extra) -> list[str]:
     return [sys.executable, "-m", "qdcli", *map(str, base)]
 
 
-def session_processes(sid: int) -> list[str]:
-    """'pid comm' of the live (not zombie) processes of session `sid`."""
+def group_processes(pgid: int) -> list[str]:
+    """'pid comm' of the live (not zombie) processes of process group `pgid`."""
     found = []
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
@@ -57,18 +57,20 @@ def session_processes(sid: int) -> list[str]:
             comm, rest = (d / "stat").read_text().rsplit(")", 1)
         except OSError:
             continue
-        state, _ppid, _pgrp, session = rest.split()[:4]
-        if int(session) == sid and state != "Z":
+        state, _ppid, pgrp = rest.split()[:3]
+        if int(pgrp) == pgid and state != "Z":
             found.append(f"{d.name} {comm.split('(', 1)[1]}")
     return found
 
 
 @contextlib.contextmanager
 def running(cmd: list[str], **kwargs):
-    """A qd process in its own session; whatever is left of it is killed after."""
+    """A qd process in a process group of its own (not a session: the kernel's autogroup
+    scheduling gives a session as much CPU as all the rest, and a CPU-bound run in one
+    slowed the tests beside it 6-8x); whatever is left of it is killed after."""
     with tempfile.TemporaryFile("w+") as err:
         proc = subprocess.Popen(
-            cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=err, **kwargs
+            cmd, process_group=0, stdout=subprocess.DEVNULL, stderr=err, **kwargs
         )
         proc.error_text = lambda: (err.seek(0), err.read())[1]
         try:
@@ -96,14 +98,14 @@ def test_kill_9_of_qd_leaves_no_worker_and_no_engine_within_10_s(tmp_path, worke
     cmd = qd_command(tmp_path, "k", "--seeds", "2", *LONG, "--workers", str(workers))
     with running(cmd) as proc:
         wait_training(tmp_path / "k", list(range(workers)), proc)
-        alive = session_processes(proc.pid)
+        alive = group_processes(proc.pid)
         assert sum(p.endswith(" vizdoom") for p in alive) >= workers, alive
         os.kill(proc.pid, signal.SIGKILL)  # the qd process only, not its group
         proc.wait()
         deadline = time.monotonic() + 10
-        while session_processes(proc.pid) and time.monotonic() < deadline:
+        while group_processes(proc.pid) and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert session_processes(proc.pid) == []
+        assert group_processes(proc.pid) == []
 
 
 @pytest.mark.engine
@@ -269,7 +271,7 @@ def test_two_runs_side_by_side_never_pin_to_the_same_core(tmp_path):
     with running(qd_command(tmp_path, "a", "--seeds", "2", *LONG, "--workers", "2"), env=env) as a:
         wait_training(tmp_path / "a", [0, 1], a)
         # Stopped, the first run holds its core slots (flocks) but leaves the cores to the
-        # second: a CPU-bound run in a session of its own slows one beside it 6-8x here.
+        # second, which then plays at its own speed.
         os.killpg(a.pid, signal.SIGSTOP)
         try:
             b = subprocess.run(

@@ -146,7 +146,7 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
     reference = train(tmp_path, "ref", *args[5:], method="rotate")
     cmd = [sys.executable, "-m", "qdcli", *args, "--name", "cut"]
     proc = subprocess.Popen(
-        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, process_group=0
     )
     ckpt = tmp_path / "cut" / "seed=0" / "checkpoint.npz"
     deadline = time.monotonic() + 120
