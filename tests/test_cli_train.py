@@ -37,8 +37,10 @@ def qd(*args) -> tuple[int, str]:
 
 @pytest.fixture
 def measured(tmp_path, monkeypatch):
-    """A speed cache in tmp_path, and a measurement of exactly 1000 steps/s (no engine)."""
+    """A speed cache in tmp_path, and a measurement of exactly 1000 steps/s (no engine),
+    taken on an idle machine (the suite itself keeps the load average up)."""
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.setattr(speed.os, "getloadavg", lambda: (0.0, 0.0, 0.0))
     calls = []
 
     def fake(cfg):
@@ -47,6 +49,17 @@ def measured(tmp_path, monkeypatch):
 
     monkeypatch.setattr(speed, "measure", fake)
     return calls
+
+
+def test_a_measurement_on_a_busy_machine_is_not_cached(tmp_path, measured, monkeypatch):
+    cfg = load_config("quick")
+    monkeypatch.setattr(speed.os, "getloadavg", lambda: (9.0, 9.0, 9.0))
+    busy = speed.training_speed(cfg)
+    assert busy.steps_per_s == 1000.0 and "on a busy machine (load 9.0" in busy.basis
+    assert "not cached" in busy.basis and not speed.cache_path().exists()
+    monkeypatch.setattr(speed.os, "getloadavg", lambda: (0.2, 0.2, 0.2))
+    assert "cached in" in speed.training_speed(cfg).basis and speed.cache_path().exists()
+    assert measured == ["RES_160X120"] * 2
 
 
 def test_the_plan_is_printed_with_the_estimate_and_nothing_is_written(tmp_path, measured):

@@ -117,11 +117,16 @@ def training_speed(
     path, key = cache_path(), _key(cfg)
     cache = _read_cache(path)
     say(MEASURING)
+    load, cores = os.getloadavg()[0], len(os.sched_getaffinity(0))
     try:
         rate = measure(cfg)
     except QdError as err:
         fallback = cfg.experiment.steps_per_s if cfg.experiment else 1000.0
         return Speed(fallback, f"assumed, could not measure ({err})")
+    if load > cores / 2:  # a busy machine's number would stay in every later estimate
+        return Speed(
+            rate, f"measured now on a busy machine (load {load:.1f}, {cores} cores), not cached"
+        )
     when = time.strftime("%Y-%m-%d %H:%M")
     cache[key] = {"steps_per_s": round(rate, 1), "measured": when}
     try:
