@@ -51,15 +51,19 @@ def measured(tmp_path, monkeypatch):
     return calls
 
 
-def test_a_measurement_on_a_busy_machine_is_not_cached(tmp_path, measured, monkeypatch):
+def test_a_measurement_on_a_busy_machine_is_taken_again_once_it_is_idle(
+    tmp_path, measured, monkeypatch
+):
     cfg = load_config("quick")
     monkeypatch.setattr(speed.os, "getloadavg", lambda: (9.0, 9.0, 9.0))
     busy = speed.training_speed(cfg)
     assert busy.steps_per_s == 1000.0 and "on a busy machine (load 9.0" in busy.basis
-    assert "not cached" in busy.basis and not speed.cache_path().exists()
+    assert "busy machine" in speed.training_speed(cfg).basis  # still busy: the cache
+    assert measured == ["RES_160X120"]
     monkeypatch.setattr(speed.os, "getloadavg", lambda: (0.2, 0.2, 0.2))
-    assert "cached in" in speed.training_speed(cfg).basis and speed.cache_path().exists()
-    assert measured == ["RES_160X120"] * 2
+    idle = speed.training_speed(cfg)  # idle now: measured again, and cached as idle
+    assert measured == ["RES_160X120"] * 2 and "measured now" in idle.basis
+    assert "measured on this machine" in speed.training_speed(cfg).basis
 
 
 def test_the_plan_is_printed_with_the_estimate_and_nothing_is_written(tmp_path, measured):

@@ -93,14 +93,25 @@ MEASURING = (
 )
 
 
+def _busy() -> tuple[bool, str]:
+    """Whether this machine is busy now (1-minute load above half its cores), and how."""
+    load, cores = os.getloadavg()[0], len(os.sched_getaffinity(0))
+    return load > cores / 2, f"load {load:.1f}, {cores} cores"
+
+
 def cached_speed(cfg: Config) -> Speed | None:
     """The cached measurement for this machine, cfg's engine settings and this install's
-    kernels; None if there is none."""
+    kernels; None if there is none, or if it was taken on a busy machine and this one is
+    idle now (then it is measured again: a busy number would stay in every estimate)."""
     path = cache_path()
     entry = _read_cache(path).get(_key(cfg))
     if isinstance(entry, dict):
         rate, when = entry.get("steps_per_s"), entry.get("measured", "?")
         if isinstance(rate, int | float) and not isinstance(rate, bool) and rate > 0:
+            if entry.get("busy") is True:
+                if not _busy()[0]:
+                    return None
+                return Speed(float(rate), f"measured on a busy machine {when}, cached in {path}")
             return Speed(float(rate), f"measured on this machine {when}, cached in {path}")
     return None
 
@@ -117,21 +128,18 @@ def training_speed(
     path, key = cache_path(), _key(cfg)
     cache = _read_cache(path)
     say(MEASURING)
-    load, cores = os.getloadavg()[0], len(os.sched_getaffinity(0))
+    busy, how = _busy()
     try:
         rate = measure(cfg)
     except QdError as err:
         fallback = cfg.experiment.steps_per_s if cfg.experiment else 1000.0
         return Speed(fallback, f"assumed, could not measure ({err})")
-    if load > cores / 2:  # a busy machine's number would stay in every later estimate
-        return Speed(
-            rate, f"measured now on a busy machine (load {load:.1f}, {cores} cores), not cached"
-        )
     when = time.strftime("%Y-%m-%d %H:%M")
-    cache[key] = {"steps_per_s": round(rate, 1), "measured": when}
+    cache[key] = {"steps_per_s": round(rate, 1), "measured": when, "busy": busy}
     try:
         write_bytes(path, (json.dumps(cache, indent=1, sort_keys=True) + "\n").encode())
         where = f"cached in {path}"
     except OSError:
         where = "not cached"
-    return Speed(rate, f"measured now ({MEASURE_STEPS} steps on {MEASURE_MAP}), {where}")
+    on = f"on a busy machine ({how}; again when it is idle)" if busy else "now"
+    return Speed(rate, f"measured {on} ({MEASURE_STEPS} steps on {MEASURE_MAP}), {where}")
