@@ -5,12 +5,15 @@ BIN := $(VENV)/bin
 
 .PHONY: setup demo test lint clean
 
-# --no-compile: no bytecode for the thousands of files never imported (ray, scipy, pandas):
-# 28 s instead of 80 s here; Python compiles what it imports, once.
+# Bytecode on both cores (compileall -j 0) instead of pip's one at a time: 28 + 23 s
+# instead of 80 s here. Not skipped: with PYTHONDONTWRITEBYTECODE set (as it is here)
+# every process would compile numba, pandas and scipy from source again.
 $(BIN)/qd: pyproject.toml setup.py qdcli-gymnasium.pth
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet --no-compile -e '.[dev,video,ray,mo]'
+	$(BIN)/python -m compileall -q -j 0 \
+		"$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')" > /dev/null
 	touch $@
 
 setup: $(BIN)/qd
