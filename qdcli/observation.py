@@ -112,11 +112,17 @@ class VisibleObjects:
     bearing: float32 degrees relative to the view direction, in (-180, 180],
     positive = left of the screen centre. (No object ids: nothing read them, and collecting
     them cost ~4 us of a training step's ~30.)
+    miss: float32, how close (map units) the object's line of flight passes the player
+    if it is moving closer, inf if not (world/engine_state.py); None: not known (inf).
+    age: int32 steps since the object was last on screen: 0 for what is in view, >= 1 for
+    what the session's object memory re-projects from earlier steps; None: all 0.
     """
 
     kind: np.ndarray
     distance: np.ndarray
     bearing: np.ndarray
+    miss: np.ndarray | None = None
+    age: np.ndarray | None = None
 
     @staticmethod
     def empty() -> VisibleObjects:
@@ -124,10 +130,20 @@ class VisibleObjects:
             kind=np.zeros(0, np.int8),
             distance=np.zeros(0, np.float32),
             bearing=np.zeros(0, np.float32),
+            miss=np.zeros(0, np.float32),
+            age=np.zeros(0, np.int32),
         )
 
     def __len__(self) -> int:
         return int(self.kind.shape[0])
+
+    def misses(self) -> np.ndarray:
+        """`miss`, inf where not known."""
+        return np.full(len(self), np.inf, np.float32) if self.miss is None else self.miss
+
+    def ages(self) -> np.ndarray:
+        """`age`, 0 where not known."""
+        return np.zeros(len(self), np.int32) if self.age is None else self.age
 
 
 @dataclass(frozen=True, slots=True)
@@ -198,17 +214,19 @@ def variables_of(obs: Observation) -> np.ndarray:
 
 _SET = tuple((name, Observation.__dict__[name].__set__) for name in _FIELDS)
 _new = object.__new__
-_set_kind, _set_distance, _set_bearing = (
-    VisibleObjects.__dict__[name].__set__ for name in ("kind", "distance", "bearing")
+_set_kind, _set_distance, _set_bearing, _set_miss, _set_age = (
+    VisibleObjects.__dict__[name].__set__ for name in ("kind", "distance", "bearing", "miss", "age")
 )
 
 
-def visible_objects(kind, distance, bearing) -> VisibleObjects:
+def visible_objects(kind, distance, bearing, miss, age) -> VisibleObjects:
     """`VisibleObjects(...)` at a third of the cost (see `observation`)."""
     o = _new(VisibleObjects)
     _set_kind(o, kind)
     _set_distance(o, distance)
     _set_bearing(o, bearing)
+    _set_miss(o, miss)
+    _set_age(o, age)
     return o
 
 

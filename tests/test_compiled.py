@@ -46,12 +46,17 @@ def test_object_geometry_is_the_python_formula():
     """Distance and bearing of a label as GameSession.observe computed them in Python."""
     rng = np.random.default_rng(5)
     n = 50_000
-    rows = np.stack([rng.integers(1, 7, n), *rng.uniform(-4000, 4000, (2, n))], axis=1)
-    rows[:, 1:] = np.round(rows[:, 1:] * 16) / 16  # map units in 1/16ths, as the engine's
+    rows = np.stack(
+        [rng.integers(1, 7, n), *rng.uniform(-4000, 4000, (2, n)), np.zeros(n), np.zeros(n),
+         rng.integers(0, 3, n)], axis=1,
+    )  # fmt: skip
+    rows[:, 1:3] = np.round(rows[:, 1:3] * 16) / 16  # map units in 1/16ths, as the engine's
     x, y, angle = 123.5, -77.25, 271.40625
-    kind, distance, bearing = object_geometry(rows, x, y, angle)
+    kind, distance, bearing, miss, age = object_geometry(rows, x, y, angle)
+    assert np.isinf(miss).all()  # nothing moves
+    assert age.dtype == np.int32 and np.array_equal(age, rows[:, 5].astype(np.int32))
     want_d, want_b = [], []
-    for _, lx, ly in rows.tolist():
+    for _, lx, ly, *_ in rows.tolist():
         dx, dy = lx - x, ly - y
         want_d.append(math.hypot(dx, dy))
         want_b.append((math.degrees(math.atan2(dy, dx)) - angle + 180.0) % 360.0 - 180.0)
@@ -76,3 +81,16 @@ def test_kernel_sources_are_every_file_with_compiled_functions():
     }
     # and the tables the kernels bake in as constants
     assert with_jit | {"observation.py", "step_events.py"} == set(KERNEL_SOURCES)
+
+
+def test_miss_is_how_close_a_line_of_flight_passes_and_inf_moving_away():
+    # the player at the origin; objects 100 units east, flying west (straight at it),
+    # west but 30 units north of the line, east (away), and still
+    rows = np.array([
+        [7, 100.0, 0.0, -20.0, 0.0, 0], [7, 100.0, 30.0, -20.0, 0.0, 0],
+        [7, 100.0, 0.0, 20.0, 0.0, 0], [7, 100.0, 0.0, 0.0, 0.0, 0],
+        [7, 100.0, 100.0, -10.0, -10.0, 0],
+    ])  # fmt: skip
+    miss = object_geometry(rows, 0.0, 0.0, 0.0)[3]
+    assert miss[:4].tolist() == [0.0, 30.0, np.inf, np.inf]
+    assert miss[4] == 0.0  # diagonally straight at the player

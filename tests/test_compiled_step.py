@@ -9,9 +9,14 @@ from test_encoder import random_rays
 from thesis_names import MODULE_NAMES
 
 from qdcli.agent.compiled_step import END, TALLY, learn_step, start_episode, step_fields
-from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modular_agent import ModularAgent
-from qdcli.agent.modules import build_modules, explorer_module, features_of, step_events
+from qdcli.agent.modules import (
+    FeatureEncoder,
+    build_modules,
+    explorer_module,
+    features_of,
+    step_events,
+)
 from qdcli.config import load_config
 from qdcli.observation import Kind, Observation, VisibleObjects, variables_of
 from qdcli.run.loop.compiled_steps import new_episode_arrays
@@ -80,7 +85,7 @@ def test_compiled_step_is_the_python_step(arbitrator):
         fields = step_fields(c_agent, c_modules, encoder, learn=True)
         fields.update(
             var_index=np.arange(8), ray_pixels=np.zeros(0, np.int64), depth_lut=DEPTH_LUT,
-            ends_on_no_ammo=True,
+            ends_on_no_ammo=True, memory=np.zeros((0, 6)), memory_rule=np.zeros(2),
         )  # fmt: skip
         start_episode(fields, first, encoder.encode(first), a)
         arrays = new_episode_arrays(fields)
@@ -95,7 +100,8 @@ def test_compiled_step_is_the_python_step(arbitrator):
             tally.add(ev, explorer)
             answer = learn_step(
                 arrays, variables_of(obs), obs.objects.kind, obs.objects.distance,
-                obs.objects.bearing, obs.rays, obs.done, obs.end_reason == "death", alpha, eps,
+                obs.objects.bearing, obs.objects.misses(), obs.objects.ages(), obs.rays, obs.done,
+                obs.end_reason == "death", alpha, eps,
             )  # fmt: skip
             assert fields["rewards"].tolist() == rewards
             if obs.done:

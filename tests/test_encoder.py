@@ -1,4 +1,5 @@
-"""The compiled feature encoder is `kernels.pack(features_of(modules, obs))`, index for index.
+"""The compiled feature encoder is the thesis-era numpy binners (tests/reference_binners.py),
+packed, index for index; and `FeatureEncoder` is `kernels.pack(features_of(modules, obs))`.
 
 Checked on the shipped thesis modules and on hand-made ones (ignore rules on every
 variable, both ops), on random observations and on the edges where binning is decided:
@@ -7,12 +8,12 @@ exact bin edges in float32, max_r, the field of view's edges, NaN, no objects, n
 
 import numpy as np
 import pytest
+from reference_binners import reference_features
 from test_modules import FOV, MODULES
 from thesis_names import MODULE_NAMES
 
 from qdcli.agent import kernels
-from qdcli.agent.encoder import FeatureEncoder
-from qdcli.agent.modules import build_modules, features_of
+from qdcli.agent.modules import FeatureEncoder, build_modules, features_of
 from qdcli.config import load_config
 from qdcli.errors import QdError
 from qdcli.observation import Kind, Observation, VisibleObjects
@@ -34,7 +35,9 @@ def observation(rng, *, n_objects, rays, health, armor, shells, edges=()):
 
 
 def expected(modules, obs):
-    return kernels.pack(features_of(modules, obs))
+    want = kernels.pack([reference_features(m, obs) for m in modules])
+    assert kernels.pack(features_of(modules, obs)).tolist() == want.tolist()
+    return want
 
 
 def random_rays(rng, n):

@@ -10,12 +10,9 @@ import math
 
 import numpy as np
 import pytest
+from reference_binners import DistanceGridBinner, ObjectGridBinner
 
-from qdcli.agent.features import (
-    DistanceGridBinner,
-    ObjectGridBinner,
-    feature_layout,
-)
+from qdcli.agent.features import feature_layout
 from qdcli.config import DistanceGrid, ObjectGrid
 from qdcli.errors import QdError
 

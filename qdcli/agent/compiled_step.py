@@ -15,10 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from qdcli.agent.encoder import RAY_MISMATCH, FeatureEncoder, _encode
+from qdcli.agent.encoder import RAY_MISMATCH, _encode
 from qdcli.agent.kernels import BAD_INDEX, choose_and_learn, record_and_learn
 from qdcli.agent.modular_agent import ModularAgent
-from qdcli.agent.modules import Module, explorer_module
+from qdcli.agent.modules import FeatureEncoder, Module, explorer_module
 from qdcli.agent.step_rules import N_EVENTS, count_events, module_reward
 from qdcli.compiled import jit
 from qdcli.observation import VARIABLES, Observation, variables_of
@@ -34,7 +34,7 @@ _EXPLORATION = len(EVENT_NAMES)
 
 STEP_FIELDS = (
     # the encoder's tables (FeatureEncoder.tables)
-    "spec", "edges", "max_r", "rules", "seen",
+    "spec", "edges", "grid_floats", "rules", "seen",
     # the modules: reward rows, displacement circles, bump thresholds (float32 rays),
     # and which module's progress is the exploration score (-1: none)
     "reward_rows", "circles", "bump_thresholds", "explorer",
@@ -63,7 +63,7 @@ def step_fields(
     explorer = explorer_module(modules)
     capacity = m + sum(mod.n_features for mod in modules)
     return dict(
-        zip(("spec", "edges", "max_r", "rules", "seen"), encoder.tables, strict=True),
+        zip(("spec", "edges", "grid_floats", "rules", "seen"), encoder.tables, strict=True),
         reward_rows=np.array([mod.reward_row for mod in modules]).reshape(m, -1),
         circles=np.array([mod.circle for mod in modules]).reshape(m, 3),
         bump_thresholds=np.array([mod.bump_threshold32 for mod in modules], np.float64),
@@ -101,10 +101,11 @@ def start_episode(fields: dict, obs: Observation, features: np.ndarray, action: 
 
 
 @jit
-def learn_step(c, v, kind, distance, bearing, rays, done, died, alpha, epsilon):
+def learn_step(c, v, kind, distance, bearing, miss, age, rays, done, died, alpha, epsilon):
     """One transition to the observation (v: game variables in VARIABLES order, the
-    visible objects, rays, done, died): returns the next action, END after a terminal
-    observation, or RAY_MISMATCH / BAD_INDEX (the caller names the error)."""
+    objects (observation.VisibleObjects' arrays), rays, done, died): returns the next
+    action, END after a terminal observation, or RAY_MISMATCH / BAD_INDEX (the caller
+    names the error)."""
     prev, t, events = c.prev, c.tally, c.events
     count_events(prev, v, died, events)
     for e in range(events.shape[0]):
@@ -130,7 +131,8 @@ def learn_step(c, v, kind, distance, bearing, rays, done, died, alpha, epsilon):
                              c.end_flags)  # fmt: skip
         return END
     s2 = c.feats[1 - turn]
-    n = _encode(c.spec, c.edges, c.max_r, c.rules, c.seen, kind, distance, bearing, rays, v, s2)
+    n = _encode(c.spec, c.edges, c.grid_floats, c.rules, c.seen, kind, distance, bearing, miss,
+                age, rays, v, s2)  # fmt: skip
     if n == RAY_MISMATCH:
         return RAY_MISMATCH
     explore = -1  # the ε draw before the Q values, as the Python agent draws it

@@ -4,7 +4,8 @@ each sees and what rewards it.
 `step_events` turns two consecutive observations into what happened in the step
 (pickups, kills, shots), from game-variable deltas only; its result is shared by every
 module. A `Module` maps an observation to its active feature indices (agent/features.py)
-and a step to its reward. Both rules are compiled (step_rules.py), so that the compiled
+and a step to its reward; `FeatureEncoder` gives every module's features at once, packed
+for the agent. The rules are compiled (encoder.py, step_rules.py), so that the compiled
 training step computes them exactly as these do; everything that depends only on the
 config is precomputed in `Module.__init__`.
 """
@@ -15,12 +16,15 @@ from dataclasses import make_dataclass
 
 import numpy as np
 
-from qdcli.agent.features import (
-    DistanceGridBinner,
-    FeatureLayout,
-    ObjectGridBinner,
-    feature_layout,
+from qdcli.agent.encoder import (
+    MAX_RULES,
+    RAY_MISMATCH,
+    GridTables,
+    _encode,
+    module_row,
+    observation_arrays,
 )
+from qdcli.agent.features import FeatureLayout, feature_layout
 from qdcli.agent.step_rules import N_EVENTS, REWARD_COLUMNS, count_events, module_reward
 from qdcli.config import DistanceGrid, ModuleConfig, ObjectGrid
 from qdcli.errors import QdError
@@ -97,32 +101,17 @@ class Module:
         self.kinds: tuple[Kind, ...] = ()
         if self._is_object:
             self.kinds = _kinds(grid.kinds, f"{where}.grid.kinds")
-            self._objects = ObjectGridBinner(
-                max_r=grid.max_r,
-                n_dist=grid.n_dist,
-                n_angle=grid.n_angle,
-                fov=fov,
-                bias_index=self.layout.bias_index,
-            )
-        elif isinstance(grid, DistanceGrid):
-            if cfg.ignore:
-                raise QdError(f"{where}.ignore: a distance-grid module sees no objects")
-            self._rays = DistanceGridBinner(
-                rays=grid.rays,
-                bins=grid.bins,
-                max_dist=grid.max_dist,
-                bias_index=self.layout.bias_index,
-            )
-        self._rules, self._offset_tables = self._ignore_tables(cfg, where)
-        # The same tables as Python tuples of "seen" flags per Kind code (features()).
-        self._seen_tables = tuple(
-            tuple(v == 0 for v in table.tolist()) for table in self._offset_tables
+        elif not isinstance(grid, DistanceGrid):
+            raise QdError(f"{where}.grid: unknown grid type {type(grid).__name__}")
+        elif cfg.ignore:
+            raise QdError(f"{where}.ignore: a distance-grid module sees no objects")
+        self._rules, self._seen_tables = self._ignore_tables(cfg, where)
+        # This module's binning as encoder tables (FeatureEncoder stacks every module's).
+        self.table_row = module_row(
+            grid, self.fov, self.layout.bias_index, self._rules, self._seen_tables
         )
-        # Bias-only / empty result shared by every step with nothing in view (read-only).
-        self._nothing = np.array(
-            [] if self.layout.bias_index is None else [self.layout.bias_index], np.int64
-        )
-        self._nothing.flags.writeable = False
+        self._tables = GridTables([self.table_row]).arrays
+        self._out = np.zeros(1 + self.n_features, np.int64)
 
         reward = cfg.reward
         if reward.circle_radius > 0 and reward.circle_scale <= 0:
@@ -148,11 +137,11 @@ class Module:
 
     def _ignore_tables(
         self, cfg: ModuleConfig, where: str
-    ) -> tuple[tuple[tuple[str, bool, float], ...], tuple[np.ndarray, ...]]:
+    ) -> tuple[tuple[tuple[str, bool, float], ...], tuple[tuple[bool, ...], ...]]:
         """Rules as (variable, is_ge, threshold), and per combination of active rules
-        (bit i set = rule i holds) a Kind code -> binner offset table: 0 for a kind the
-        module sees, the binner's drop offset for one it does not (never seen, or hidden
-        by an active rule). A step then evaluates the rules on scalars and indexes once.
+        (bit i set = rule i holds) a seen flag per Kind code: the kinds the module sees
+        minus those an active rule hides. A step then evaluates the rules on scalars and
+        indexes once.
         """
         rules = []
         hidden_by_rule = []
@@ -169,8 +158,8 @@ class Module:
                 raise QdError(f"{at}.kinds: {stray[0]!r} is not seen by this module")
             rules.append((rule.variable, rule.op == ">=", float(rule.threshold)))
             hidden_by_rule.append(kinds)
-        if len(rules) > 8:  # 2**rules tables
-            raise QdError(f"{where}.ignore: at most 8 rules, got {len(rules)}")
+        if len(rules) > MAX_RULES:  # 2**rules tables
+            raise QdError(f"{where}.ignore: at most {MAX_RULES} rules, got {len(rules)}")
         if not self._is_object:
             return (), ()
         tables = []
@@ -180,7 +169,7 @@ class Module:
             for i, hidden in enumerate(hidden_by_rule):
                 if active >> i & 1:
                     seen[list(hidden)] = False
-            tables.append(np.where(seen, 0, self._objects.drop_offset).astype(np.int64))
+            tables.append(tuple(seen.tolist()))
         return tuple(rules), tuple(tables)
 
     def _active_rules(self, obs: Observation) -> int:
@@ -192,16 +181,12 @@ class Module:
                 active |= 1 << bit
         return active
 
-    def _offset_table(self, obs: Observation) -> np.ndarray:
-        """Kind code -> binner offset (see _ignore_tables) for the player's state now."""
-        return self._offset_tables[self._active_rules(obs)]
-
     def seen_kinds(self, obs: Observation) -> tuple[Kind, ...]:
         """The kinds this module would see given the player's health / armor / shells."""
         if not self._is_object:
             return ()
-        table = self._offset_table(obs)
-        return tuple(k for k in self.kinds if table[k] == 0)
+        seen = self._seen_tables[self._active_rules(obs)]
+        return tuple(k for k in self.kinds if seen[k])
 
     def reset(self, obs: Observation) -> None:
         """Episode start: the displacement circle is centred on the player."""
@@ -209,42 +194,14 @@ class Module:
         self.exploration_progress = 0.0
 
     def features(self, obs: Observation) -> np.ndarray:
-        """Active feature indices (m,) int64, sorted, bias index last if on.
-
-        The result may be a shared read-only array: do not write into it.
-        """
-        if not self._is_object:
-            return self._ray_features(obs.rays)
-        objects = obs.objects
-        if objects.kind.shape[0] == 0:
-            return self._nothing
-        return self._object_features(
-            objects.kind.tolist(), objects.distance.tolist(), objects.bearing.tolist(), obs
-        )
-
-    def _object_features(
-        self, kinds: list[int], distance: list[float], bearing: list[float], obs: Observation
-    ) -> np.ndarray:
-        """features() of an object module, the visible objects given as Python lists."""
-        # A few objects: plain Python beats numpy calls (see ObjectGridBinner).
-        seen = self._seen_tables[self._active_rules(obs) if self._rules else 0]
-        keep = [i for i, k in enumerate(kinds) if seen[k]]
-        if not keep:
-            return self._nothing
-        if len(keep) < len(distance):
-            distance = [distance[i] for i in keep]
-            bearing = [bearing[i] for i in keep]
-        return self._objects.active_lists(distance, bearing)
-
-    def _ray_features(self, rays: np.ndarray) -> np.ndarray:
-        if rays.shape[0] == 0:  # terminal observations may carry no rays
-            return self._nothing
-        if rays.shape[0] != self._rays.rays:
+        """Active feature indices (m,) int64, sorted, bias index last if on (a new array)."""
+        n = _encode(*self._tables, *observation_arrays(obs), self._out)
+        if n == RAY_MISMATCH:
             raise QdError(
-                f"module {self.name}: observation has {rays.shape[0]} rays, "
-                f"config asks for {self._rays.rays}"
+                f"module {self.name}: observation has {obs.rays.shape[0]} rays, "
+                f"config asks for {self.config.grid.rays}"
             )
-        return self._rays.active(rays)
+        return self._out[1:n].copy()
 
     def reward(self, prev: Observation, obs: Observation, events: StepEvents) -> float:
         """This module's reward for the step prev -> obs (Table 1).
@@ -274,16 +231,38 @@ class Module:
 
 
 def features_of(modules: list[Module], obs: Observation) -> list[np.ndarray]:
-    """`[m.features(obs) for m in modules]`, the visible objects converted to Python
-    lists once for all object modules (the training loop's per-step call)."""
-    objects = obs.objects
-    if objects.kind.shape[0] == 0:
-        return [m._nothing if m._is_object else m._ray_features(obs.rays) for m in modules]
-    lists = objects.kind.tolist(), objects.distance.tolist(), objects.bearing.tolist()
-    return [
-        m._object_features(*lists, obs) if m._is_object else m._ray_features(obs.rays)
-        for m in modules
-    ]
+    """`[m.features(obs) for m in modules]`."""
+    return [m.features(obs) for m in modules]
+
+
+class FeatureEncoder:
+    """The packed features of `modules` (in agent order) for an observation: the same as
+    `kernels.pack(features_of(modules, obs))`, in one compiled call (encoder.py), whose
+    tables (`tables`) the compiled training step reads too.
+
+    `encode` writes into one of two buffers in turn, so its result stays valid until the
+    call after next: long enough for the agent to keep s while it is given s'.
+    """
+
+    def __init__(self, modules: list[Module]) -> None:
+        self._modules = modules
+        self.tables = GridTables([m.table_row for m in modules]).arrays
+        capacity = len(modules) + sum(m.n_features for m in modules)
+        self._buffers = (np.zeros(capacity, np.int64), np.zeros(capacity, np.int64))
+        self._turn = 0
+        # Compile the kernel (or load it from the on-disk cache) now, not in the first
+        # training step.
+        empty = Observation(0, 0.0, 0.0, 0, 0, 0.0, 0.0, 0.0)
+        _encode(*self.tables, *observation_arrays(empty), self._buffers[1])
+
+    def encode(self, obs: Observation) -> np.ndarray:
+        """Packed active indices of every module (kernels.pack's format)."""
+        out = self._buffers[self._turn]
+        self._turn ^= 1
+        n = _encode(*self.tables, *observation_arrays(obs), out)
+        if n == RAY_MISMATCH:
+            features_of(self._modules, obs)  # raises the error naming the module
+        return out[:n]
 
 
 def explorer_module(modules: list[Module]) -> Module | None:

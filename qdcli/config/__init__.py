@@ -52,6 +52,7 @@ from qdcli.config.schema import (  # noqa: F401
     ExperimentConfig,
     ExperimentRun,
     GameConfig,
+    GridSplit,
     IgnoreRule,
     MapConfig,
     MethodConfig,

@@ -35,11 +35,30 @@ class GameConfig:
 
 
 @dataclass(frozen=True)
+class GridSplit:
+    """Feature interactions with a game variable: the module's grid is repeated once per
+    interval of `variable` that the ascending breakpoints `at` make (len(at) + 1 copies),
+    and a step's cells are those of the copy its value falls in (intervals [at[i-1],
+    at[i]), so a value equal to a breakpoint is in the interval above it)."""
+
+    variable: str  # a game variable (observation.VARIABLES)
+    at: tuple[float, ...]  # ascending breakpoints, at least one
+
+
+@dataclass(frozen=True)
 class ObjectGrid:
     kinds: tuple[str, ...]  # observation.Kind config names this module sees
     max_r: float  # map units; objects farther away are dropped
     n_dist: int  # equal distance bins over [0, max_r]
     n_angle: int  # equal angle bins over the field of view [-fov/2, fov/2]
+    # Object memory: objects seen in the last memory_steps steps, re-projected to where
+    # the player is now, fill memory_bins angle sectors outside the field of view (0: off).
+    memory_steps: int = 0
+    memory_bins: int = 0
+    # Coming at the player: a second copy of the grid for the objects whose line of flight
+    # passes within approach_radius map units of the player (0: off; world/engine_state.py).
+    approach_radius: float = 0.0
+    split: GridSplit | None = None
 
 
 @dataclass(frozen=True)
@@ -48,6 +67,7 @@ class DistanceGrid:
     row: float  # the row, as a fraction of screen height from the top (0.5 = centre)
     bins: int  # equal distance bins over [0, max_dist]; farther counts as the last bin
     max_dist: float  # map units
+    split: GridSplit | None = None
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from qdcli.config.schema import (
     DistanceGrid,
     EvalConfig,
     GameConfig,
+    GridSplit,
     IgnoreRule,
     MapConfig,
     MethodConfig,
@@ -52,24 +53,67 @@ def _agent(t: _Table) -> AgentConfig:
     )
 
 
+# A module's features: at most this many (its weights are n_actions x features).
+MAX_FEATURES = 1 << 16
+
+
 def _grid(t: _Table) -> ObjectGrid | DistanceGrid:
     grid_type = t.string("type", choices=GRID_TYPES, what="grid type")
+    split = _split(t.table("split")) if "split" in t.data else None
     if grid_type == "object":
-        t.only("type", "kinds", "max_r", "n_dist", "n_angle")
-        return ObjectGrid(
+        t.only("type", "kinds", "max_r", "n_dist", "n_angle", "memory_steps", "memory_bins",
+               "approach_radius", "split")  # fmt: skip
+        memory_steps = t.integer("memory_steps", lo=0, hi=100_000, default=0)
+        grid = ObjectGrid(
             kinds=t.strings(
                 "kinds", choices=tuple(KIND_BY_CONFIG_NAME), what="kind", nonempty=True
             ),
             max_r=t.number("max_r", above=0),
-            n_dist=t.integer("n_dist", lo=1),
-            n_angle=t.integer("n_angle", lo=1),
+            n_dist=t.integer("n_dist", lo=1, hi=1024),
+            n_angle=t.integer("n_angle", lo=1, hi=1024),
+            memory_steps=memory_steps,
+            # remembered objects need somewhere to go: 3 sectors (left, behind, right)
+            memory_bins=t.integer("memory_bins", lo=0, hi=1024, default=3 if memory_steps else 0),
+            approach_radius=t.number("approach_radius", lo=0, default=0.0),
+            split=split,
         )
-    t.only("type", "rays", "row", "bins", "max_dist")
-    return DistanceGrid(
-        rays=t.integer("rays", lo=1),
-        row=t.number("row", lo=0, hi=1),
-        bins=t.integer("bins", lo=1),
-        max_dist=t.number("max_dist", above=0),
+        if grid.memory_bins and not grid.memory_steps:
+            t.fail("memory_bins", "needs memory_steps > 0 (nothing is remembered)")
+        if grid.memory_steps and not grid.memory_bins:
+            t.fail("memory_bins", "must be >= 1 with memory_steps > 0 (remembered objects "
+                   "sit outside the field of view)")  # fmt: skip
+        layers = (2 if grid.approach_radius else 1) * (1 + len(split.at) if split else 1)
+        cells = grid.n_dist * (grid.n_angle + grid.memory_bins) * layers
+    else:
+        t.only("type", "rays", "row", "bins", "max_dist", "split")
+        grid = DistanceGrid(
+            rays=t.integer("rays", lo=1, hi=4096),
+            row=t.number("row", lo=0, hi=1),
+            bins=t.integer("bins", lo=1, hi=1024),
+            max_dist=t.number("max_dist", above=0),
+            split=split,
+        )
+        cells = grid.rays * grid.bins * (1 + len(split.at) if split else 1)
+    if cells > MAX_FEATURES:
+        t.fail(None, f"{cells} features; at most {MAX_FEATURES}")
+    return grid
+
+
+def _split(t: _Table) -> GridSplit:
+    t.only("variable", "at")
+    at = t.raw("at")
+    if (
+        not isinstance(at, list)
+        or not 1 <= len(at) <= 64
+        or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in at)
+        or not all(math.isfinite(x) for x in at)
+    ):
+        t.fail("at", f"must be a list of 1 to 64 numbers, got {_show(at)}")
+    if any(b <= a for a, b in zip(at, at[1:], strict=False)):
+        t.fail("at", f"breakpoints must be strictly ascending, got {_show(at)}")
+    return GridSplit(
+        variable=t.string("variable", choices=VARIABLES, what="game variable"),
+        at=tuple(float(x) for x in at),
     )
 
 

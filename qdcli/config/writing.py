@@ -18,20 +18,29 @@ from qdcli.config.schema import (
 
 def _grid_dict(grid: ObjectGrid | DistanceGrid) -> dict[str, Any]:
     if isinstance(grid, ObjectGrid):
-        return {
+        d: dict[str, Any] = {
             "type": "object",
             "kinds": list(grid.kinds),
             "max_r": grid.max_r,
             "n_dist": grid.n_dist,
             "n_angle": grid.n_angle,
         }
-    return {
-        "type": "distance",
-        "rays": grid.rays,
-        "row": grid.row,
-        "bins": grid.bins,
-        "max_dist": grid.max_dist,
-    }
+        # The later options only when on, so a run.toml reads as it did before them.
+        if grid.memory_steps:
+            d.update(memory_steps=grid.memory_steps, memory_bins=grid.memory_bins)
+        if grid.approach_radius:
+            d["approach_radius"] = grid.approach_radius
+    else:
+        d = {
+            "type": "distance",
+            "rays": grid.rays,
+            "row": grid.row,
+            "bins": grid.bins,
+            "max_dist": grid.max_dist,
+        }
+    if grid.split is not None:
+        d["split"] = {"variable": grid.split.variable, "at": list(grid.split.at)}
+    return d
 
 
 def _schedule_dict(s: Schedule) -> dict[str, Any]:

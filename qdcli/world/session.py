@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import vizdoom as vzd
 
-from qdcli.config import Config, DistanceGrid, GameConfig, MapConfig
+from qdcli.config import Config, DistanceGrid, GameConfig, MapConfig, ObjectGrid
 from qdcli.data import data_root
 from qdcli.errors import EngineCrash, QdError
 from qdcli.observation import (
@@ -30,7 +30,14 @@ from qdcli.observation import (
     visible_objects,
 )
 from qdcli.world import engine
-from qdcli.world.engine_state import NO_DEPTH, NO_ROWS, depth_rays, object_geometry
+from qdcli.world.engine_state import (
+    NO_DEPTH,
+    NO_ROWS,
+    depth_rays,
+    new_memory,
+    object_geometry,
+    remember,
+)
 
 # The game variables we read, in observation.VARIABLES's order (engine.create_game
 # registers them).
@@ -78,6 +85,15 @@ def ray_spec(cfg: Config) -> RaySpec | None:
     return RaySpec(*specs.pop()) if specs else None
 
 
+def memory_steps(cfg: Config) -> int:
+    """How many steps a config's sessions remember objects out of view: the longest memory
+    of its object-grid modules (0: no memory)."""
+    return max(
+        (m.grid.memory_steps for m in cfg.modules.values() if isinstance(m.grid, ObjectGrid)),
+        default=0,
+    )
+
+
 def resolve_wad(map_cfg: MapConfig) -> Path:
     """The map's WAD file. A config file anchors relative paths at load time; a relative
     one left (a config built from a dict) is relative to the shipped data's root."""
@@ -104,6 +120,7 @@ class GameSession:
         extra_args: tuple[str, ...] = (),
         record_dir: Path | None = None,
         screen: bool = False,
+        memory: int = 0,
     ) -> None:
         self.map = map_cfg
         self.game_cfg = game_cfg
@@ -114,6 +131,12 @@ class GameSession:
         self._extra_args = extra_args
         self._screen = screen  # RGB24 frames for `screen()` (pixel observers)
         self._half_fov = game_cfg.fov / 2
+        # The object memory (engine_state.remember): objects seen in the last `memory`
+        # steps, kept while out of view; (memory steps, half the fov as the grids'
+        # float32) are the compiled step's `memory_rule`.
+        self.memory = new_memory() if memory else np.zeros((0, NO_ROWS.shape[1]))
+        self.memory_rule = np.array([memory, float(np.float32(self._half_fov))])
+        self._remembered_at = -1  # the step whose view the memory holds
         self._actions = [
             [i == a for i in range(len(game_cfg.actions))] for a in range(len(game_cfg.actions))
         ]
@@ -125,7 +148,7 @@ class GameSession:
     def from_config(cls, cfg: Config, map_cfg: MapConfig, *, core: int | None = None):
         """The session training, evaluation and bench play `map_cfg` in (the session
         factory: `qd bench` passes a subclass that records what it plays)."""
-        return cls(map_cfg, cfg.game, rays=ray_spec(cfg), core=core)
+        return cls(map_cfg, cfg.game, rays=ray_spec(cfg), core=core, memory=memory_steps(cfg))
 
     # -- lifecycle -------------------------------------------------------------------
 
@@ -203,6 +226,8 @@ class GameSession:
                 f"engine crashed starting an episode on {self.map.name}: {err}"
             ) from None
         self._step = 0
+        self.memory[:] = 0.0
+        self._remembered_at = -1
         return self.observe()
 
     def step(self, action: int) -> Observation:
@@ -251,6 +276,8 @@ class GameSession:
             for x, integer in zip(self._pick_vars(variables.tolist()), _INTEGER, strict=True)
         ]
         done = self.ends_on_no_ammo and values[SHELLS] <= 0
+        if self.memory.shape[0]:
+            rows = self._remember(rows, values[X], values[Y], values[ANGLE])
         objects = (
             visible_objects(*object_geometry(rows, values[X], values[Y], values[ANGLE]))
             if rows.shape[0]
@@ -266,15 +293,26 @@ class GameSession:
             )
         return observation(self._step, *values, objects, rays, done, "no_ammo" if done else None)
 
+    def _remember(self, rows: np.ndarray, x: float, y: float, angle: float) -> np.ndarray:
+        """The rows in view plus those the memory keeps, once per step (observing the same
+        step again gives the same rows: the compiled step's engine_step remembers in its
+        own call)."""
+        if self._remembered_at != self._step:
+            keep, half_fov = self.memory_rule.tolist()
+            self._seen = remember(self.memory, rows, x, y, angle, half_fov, keep)
+            self._remembered_at = self._step
+        return self._seen
+
     def depth_like(self) -> np.ndarray:
         """A blank depth buffer of this session's shape and type."""
         return np.zeros(self._screen_shape, np.uint8)
 
     def read_state(self, state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(the game variables in engine order (`var_index` picks ours), label rows
-        (kind code, x, y) of the objects we know, the depth buffer or NO_DEPTH): what
-        engine_state's kernels read. No helper calls: this runs ~3000 times a second,
-        right after the engine's step, where every Python call is a cold one."""
+        (engine_state.ROW_COLUMNS, age 0) of the objects we know, the depth buffer or
+        NO_DEPTH): what engine_state's kernels read. No helper calls: this runs ~3000
+        times a second, right after the engine's step, where every Python call is a cold
+        one."""
         rows = NO_ROWS
         if self._labels:
             known = None
@@ -284,7 +322,8 @@ class GameSession:
                     continue
                 if known is None:
                     known = []
-                known.append((kind, label.object_position_x, label.object_position_y))
+                known.append((kind, label.object_position_x, label.object_position_y,
+                              label.object_velocity_x, label.object_velocity_y, 0.0))  # fmt: skip
             if known is not None:
                 rows = np.array(known, np.float64)
         return state.game_variables, rows, state.depth_buffer if self._rays else NO_DEPTH

@@ -30,8 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from qdcli.agent.build import build_agent
-from qdcli.agent.encoder import FeatureEncoder
-from qdcli.agent.modules import build_modules, features_of
+from qdcli.agent.modules import FeatureEncoder, build_modules, features_of
 from qdcli.config import Config
 from qdcli.errors import QdError
 from qdcli.run.loop.compiled_steps import CompiledSteps, engine_step

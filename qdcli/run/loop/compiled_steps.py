@@ -24,22 +24,23 @@ from qdcli.agent.compiled_step import (
     start_episode,
     step_fields,
 )
-from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modular_agent import ModularAgent
-from qdcli.agent.modules import Module, features_of
+from qdcli.agent.modules import FeatureEncoder, Module, features_of
 from qdcli.compiled import jit
 from qdcli.errors import QdError
 from qdcli.observation import ANGLE, SHELLS, Observation, X, Y, variables_of
-from qdcli.world.engine_state import NO_DEPTH, NO_ROWS, depth_rays, object_geometry
+from qdcli.world.engine_state import NO_DEPTH, NO_ROWS, depth_rays, object_geometry, remember
 from qdcli.world.session import DEPTH_LUT, GameSession
 
 # The world's fields: where our game variables sit in the engine's, the depth pixels of
-# the rays, the uint8 depth -> map units table, whether running out of shells ends it.
-WORLD_FIELDS = ("var_index", "ray_pixels", "depth_lut", "ends_on_no_ammo")
+# the rays, the uint8 depth -> map units table, whether running out of shells ends it,
+# the session's object memory and its rule (GameSession.memory, .memory_rule).
+WORLD_FIELDS = ("var_index", "ray_pixels", "depth_lut", "ends_on_no_ammo", "memory", "memory_rule")
 _FIELDS = (*WORLD_FIELDS, *STEP_FIELDS)
 
 _NO_KINDS = np.zeros(0, np.int8)
 _NO_FLOATS = np.zeros(0, np.float32)
+_NO_AGES = np.zeros(0, np.int32)
 
 
 @structref.register
@@ -61,17 +62,17 @@ def new_episode_arrays(fields: dict) -> EpisodeArrays:
 
 
 @jit
-def _new_arrays(var_index, ray_pixels, depth_lut, ends_on_no_ammo, spec, edges, max_r, rules,
-                seen, reward_rows, circles, bump_thresholds, explorer, rng, w, layout, q, ties,
-                returns, counters, lr, step_flags, end_flags, choose_flags, n_actions, feats,
-                cursor, prev, events, rewards, tally):  # fmt: skip
+def _new_arrays(var_index, ray_pixels, depth_lut, ends_on_no_ammo, memory, memory_rule, spec,
+                edges, grid_floats, rules, seen, reward_rows, circles, bump_thresholds, explorer,
+                rng, w, layout, q, ties, returns, counters, lr, step_flags, end_flags,
+                choose_flags, n_actions, feats, cursor, prev, events, rewards, tally):  # fmt: skip
     """EpisodeArrays(...), compiled once and cached on disk (the proxy's own constructor
     is compiled anew in every process: ~0.5 s)."""
     return EpisodeArrays(
-        var_index, ray_pixels, depth_lut, ends_on_no_ammo, spec, edges, max_r, rules, seen,
-        reward_rows, circles, bump_thresholds, explorer, rng, w, layout, q, ties, returns,
-        counters, lr, step_flags, end_flags, choose_flags, n_actions, feats, cursor, prev,
-        events, rewards, tally,
+        var_index, ray_pixels, depth_lut, ends_on_no_ammo, memory, memory_rule, spec, edges,
+        grid_floats, rules, seen, reward_rows, circles, bump_thresholds, explorer, rng, w,
+        layout, q, ties, returns, counters, lr, step_flags, end_flags, choose_flags, n_actions,
+        feats, cursor, prev, events, rewards, tally,
     )  # fmt: skip
 
 
@@ -79,10 +80,13 @@ def _new_arrays(var_index, ray_pixels, depth_lut, ends_on_no_ammo, spec, edges, 
 def engine_step(c, variables, rows, depth, alpha, epsilon):
     """learn_step on GameSession.step_state's arrays."""
     v = variables[c.var_index]
-    kind, distance, bearing = object_geometry(rows, v[X], v[Y], v[ANGLE])
+    if c.memory.shape[0]:
+        rule = c.memory_rule
+        rows = remember(c.memory, rows, v[X], v[Y], v[ANGLE], rule[1], rule[0])
+    kind, distance, bearing, miss, age = object_geometry(rows, v[X], v[Y], v[ANGLE])
     rays = depth_rays(depth, c.ray_pixels, c.depth_lut)
     done = c.ends_on_no_ammo and int(v[SHELLS]) <= 0
-    return learn_step(c, v, kind, distance, bearing, rays, done, False, alpha, epsilon)
+    return learn_step(c, v, kind, distance, bearing, miss, age, rays, done, False, alpha, epsilon)
 
 
 class CompiledSteps:
@@ -112,6 +116,8 @@ class CompiledSteps:
             ray_pixels=session.ray_pixels,
             depth_lut=DEPTH_LUT,
             ends_on_no_ammo=session.ends_on_no_ammo,
+            memory=session.memory,
+            memory_rule=session.memory_rule,
         )
         self._fields = fields  # the structref's own buffers, readable from Python
         self.arrays = new_episode_arrays(fields)
@@ -127,8 +133,8 @@ class CompiledSteps:
         """The terminal observation (the engine's episode is over): its rewards, and
         with learning the terminal update."""
         learn_step(
-            self.arrays, variables_of(obs), _NO_KINDS, _NO_FLOATS, _NO_FLOATS, obs.rays, True,
-            obs.end_reason == "death", alpha, 0.0,
+            self.arrays, variables_of(obs), _NO_KINDS, _NO_FLOATS, _NO_FLOATS, _NO_FLOATS,
+            _NO_AGES, obs.rays, True, obs.end_reason == "death", alpha, 0.0,
         )  # fmt: skip
 
     def check(self, answer: int) -> None:

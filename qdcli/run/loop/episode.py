@@ -11,9 +11,15 @@ from pathlib import Path
 
 import numpy as np
 
-from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modular_agent import ModularAgent
-from qdcli.agent.modules import Module, StepEvents, explorer_module, features_of, step_events
+from qdcli.agent.modules import (
+    FeatureEncoder,
+    Module,
+    StepEvents,
+    explorer_module,
+    features_of,
+    step_events,
+)
 from qdcli.config import MapConfig
 from qdcli.run.loop.compiled_steps import CompiledSteps, engine_step
 from qdcli.run.loop.trace import TraceRow, default_trace_path, write_trace

@@ -14,9 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from qdcli.agent.build import weights_file_agent
-from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modular_agent import ModularAgent
-from qdcli.agent.modules import Module
+from qdcli.agent.modules import FeatureEncoder, Module
 from qdcli.run.folder.logs import EVALS, log_path, make_seed_dir, write_log
 from qdcli.run.loop.compiled_steps import CompiledSteps
 from qdcli.run.loop.episode import play_episode

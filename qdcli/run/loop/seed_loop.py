@@ -19,9 +19,8 @@ import numpy as np
 from qdcli.agent import schedules
 from qdcli.agent.build import build_agent, combined_agent, write_final_weights
 from qdcli.agent.compiled_step import END
-from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modular_agent import ModularAgent
-from qdcli.agent.modules import Module, build_modules, features_of
+from qdcli.agent.modules import FeatureEncoder, Module, build_modules, features_of
 from qdcli.errors import EngineCrash, QdError
 from qdcli.run.folder.checkpoint import (
     Checkpoint,
