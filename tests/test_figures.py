@@ -16,6 +16,7 @@ from matplotlib.collections import PolyCollection, QuadMesh
 from thesis_names import MODULE_NAMES
 from typer.testing import CliRunner
 
+from qdcli.agent.features import feature_layout
 from qdcli.agent.weights import ModuleWeights, save_weights
 from qdcli.analysis import curve_figures, run_data, weight_figures
 from qdcli.analysis.drawn import write_drawn
@@ -443,16 +444,15 @@ def test_write_drawn_data_files_match(tmp_path):
 # --------------------------------------------------------------------------- weights
 
 
-def _weights_run(tmp_path, shooting_cells=None) -> Path:
-    cfg = load_config(REPO / "experiments" / "thesis.toml")
+def _weights_run(tmp_path, shooting_cells=None, changes=None) -> Path:
+    cfg = override(load_config(REPO / "experiments" / "thesis.toml"), changes or {})
     run_dir = tmp_path / "ft"
     run_dir.mkdir(parents=True)
     (run_dir / "run.toml").write_text(
         tomli_w.dumps({"run": {"name": "ft", "method": "finetune"}, "config": config_to_dict(cfg)})
     )
     actions = cfg.game.actions
-    g = cfg.modules["shooting"].grid
-    cells = shooting_cells or g.n_dist * g.n_angle
+    cells = shooting_cells or feature_layout(cfg.modules["shooting"].grid, bias=False).n_cells
     w = np.arange(len(actions) * cells, dtype=float).reshape(len(actions), cells)
     e = cfg.modules["exploration"].grid
     rays = np.ones((len(actions), e.rays * e.bins + 1))
@@ -479,6 +479,21 @@ def test_weights_figures_polar_and_rays(tmp_path):
     assert len(expl.data) == 6 * 54 + 6  # the bias column as feature 54
     only = weight_figures.weights_figures(path, module="shooting")
     assert [x.stem for x in only] == ["weights-ft-seed0-shooting"]
+
+
+def test_a_grid_with_layers_and_memory_draws_its_first_layer_in_view(tmp_path):
+    changes = {
+        "modules.shooting.grid.memory_steps": 10,  # 3 memory sectors: 4 x 18 cells
+        "modules.shooting.grid.approach_radius": 64.0,  # 2 layers
+    }
+    path = _weights_run(tmp_path, changes=changes)
+    shoot = by_stem(weight_figures.weights_figures(path))["weights-ft-seed0-shooting"]
+    assert "layer 1 of 2, the sectors in view" in shoot.figure.texts[0].get_text()
+    assert len(shoot.data) == 6 * 2 * 4 * 18  # every cell, with its layer
+    row = shoot.data.iloc[72 + 18 + 16]  # action 0, layer 1, dist bin 1, memory sector 1
+    assert (row["layer"], row["dist_bin"], row["angle_bin"], row["weight"]) == (1, 1, 16, 106)
+    mesh = next(ax for ax in shoot.figure.axes if ax.name == "polar").collections[0]
+    assert mesh.get_array().size == 4 * 15  # layer 1's 15 sectors in view, drawn
 
 
 def test_wrong_shape_weights_are_refused(tmp_path):

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from qdcli.agent.features import feature_layout
+from qdcli.agent.features import feature_layout, grid_shape
 from qdcli.analysis import plots
 from qdcli.analysis.drawn import Drawn, PlotResult, write_drawn
-from qdcli.config import Config, DistanceGrid, load_config
+from qdcli.config import Config, DistanceGrid, ObjectGrid, load_config
 from qdcli.errors import QdError
 from qdcli.run.folder.run_toml import has_run_toml, read_run_toml
 
@@ -48,7 +48,9 @@ def weights_figures(
     exploration module's distance grid as ray x distance heatmaps (`plots.weights_rays`).
     Grid shapes come from `config` (an experiment TOML) or the run.toml of the run the
     file belongs to (<run>/seed=<k>/weights.npz). A matrix whose shape does not fit
-    the config's grid is refused with one line.
+    the config's grid is refused with one line. A grid with layers (approach layer,
+    split) or memory sectors is drawn by its first layer's cells in view (the title says
+    so); the data table holds every cell, with its layer.
     """
     from qdcli.agent.weights import load_weights
 
@@ -83,22 +85,31 @@ def weights_figures(
         stem, words = _weights_source(path)
         what = "block of the monolithic agent's joint Q" if wf.joint else "module weights"
         stem, title = f"{stem}-{name}", f"{name} {what} ({words})"
+        layers, rows, columns = grid_shape(grid)
+        memory = isinstance(grid, ObjectGrid) and grid.memory_bins > 0
+        drawn = w
+        if layers > 1 or memory:  # layer 1's cells in view are drawn; the data has them all
+            first = w[:, :cells].reshape(len(actions), layers, rows, columns)[:, 0]
+            if memory:
+                first = first[:, :, : grid.n_angle]
+            drawn = np.concatenate((first.reshape(len(actions), -1), w[:, cells:]), axis=1)
+            title += f"; layer 1 of {layers}" + (", the sectors in view" if memory else "")
         if isinstance(grid, DistanceGrid):
             fig = plots.weights_rays(
-                w,
+                drawn,
                 rays=grid.rays,
                 bins=grid.bins,
                 max_dist=grid.max_dist,
                 action_names=actions,
                 title=title,
             )
-            a_idx, ray, dbin = np.unravel_index(
-                np.arange(len(actions) * cells), (len(actions), *layout.shape)
+            a_idx, layer, ray, dbin = np.unravel_index(
+                np.arange(len(actions) * cells), (len(actions), layers, rows, columns)
             )
             cols = {"ray": ray, "dist_bin": dbin}
         else:
             fig = plots.weights_polar(
-                w,
+                drawn,
                 n_dist=grid.n_dist,
                 n_angle=grid.n_angle,
                 fov=fov,
@@ -106,10 +117,12 @@ def weights_figures(
                 action_names=actions,
                 title=title,
             )
-            a_idx, dbin, abin = np.unravel_index(
-                np.arange(len(actions) * cells), (len(actions), *layout.shape)
+            a_idx, layer, dbin, abin = np.unravel_index(
+                np.arange(len(actions) * cells), (len(actions), layers, rows, columns)
             )
             cols = {"dist_bin": dbin, "angle_bin": abin}
+        if layers > 1:
+            cols["layer"] = layer
         data = pd.DataFrame(
             {
                 "module": name,

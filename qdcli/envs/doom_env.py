@@ -38,7 +38,7 @@ from qdcli.config import DEFAULT_CONFIG, Config, load_config
 from qdcli.envs.arguments import discrete_action, flag, reset_episode, reset_seed
 from qdcli.errors import QdError
 from qdcli.observation import Observation
-from qdcli.world.session import GameSession, episode_seed, ray_spec
+from qdcli.world.session import GameSession, episode_seed, memory_steps, ray_spec
 
 OBS_TYPES = ("features", "rgb")
 TICS_PER_SECOND = 35
@@ -94,8 +94,9 @@ class DoomEnv(gym.Env):
         self.action_space = gym.spaces.Discrete(len(cfg.game.actions))
         self._screen = obs_type == "rgb" or render_mode == "rgb_array"
         self.session = GameSession(
-            cfg.maps[map_name], cfg.game, rays=ray_spec(cfg), screen=self._screen
-        )
+            cfg.maps[map_name], cfg.game, rays=ray_spec(cfg), screen=self._screen,
+            memory=memory_steps(cfg),
+        )  # fmt: skip
         if obs_type == "features":
             self.observation_space = gym.spaces.MultiBinary(self._n_features)
         else:
