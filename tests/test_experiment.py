@@ -149,6 +149,16 @@ PRETRAIN = '[[experiment.runs]]\nname = "pre"\nmethod = "pretrain"\n'
             "experiment.runs[1].set: must be a table, got 0.5",
         ),
         (
+            '[[experiment.runs]]\nname = "pre"\nmethod = "pretrain"\nmodules = ["health"]\n'
+            '[[experiment.runs]]\nname = "ft"\nmethod = "finetune"\nfrom = "pre"\n'
+            'modules = ["health", "ammo"]\n',
+            "experiment.runs[1].from: 'pre' does not pretrain ammo, which this run needs",
+        ),
+        (
+            PRETRAIN + '[[experiment.runs]]\nname = "t"\nmethod = "train"\nmodules = ["hp"]\n',
+            "experiment.runs[1].modules[0]: unknown module 'hp'",
+        ),
+        (
             PRETRAIN + '[[experiment.runs]]\nname = "f"\nmethod = "finetune_modules"\n'
             'from = "pre"\nmap = "shooting_practice"\n',
             "experiment.runs[1].modules: missing: a finetune_modules run names the modules",
@@ -191,6 +201,24 @@ def test_a_runs_set_changes_only_that_run_and_names_it_in_run_toml(tmp_path):
     assert sh.maps == ("health_gathering",) and sh.steps == 100
     # The set schedule, then the command line's --steps rescales its window (100 of 100).
     assert (sh.epsilon.start, sh.epsilon.end, sh.epsilon.steps) == (0.2, 0.2, 100)
+
+
+def test_a_row_of_some_modules_narrows_its_config_over_a_shared_pretraining(tmp_path):
+    path = _grid_file(
+        tmp_path,
+        PRETRAIN + '[[experiment.runs]]\nname = "two"\nmethod = "finetune"\nfrom = "pre"\n'
+        'modules = ["shooting", "health"]\n'
+        '[[experiment.runs]]\nname = "two_only"\nmethod = "evaluate"\nweights = "pre"\n'
+        'modules = ["health", "shooting"]\n'
+        '[[experiment.runs]]\nname = "all"\nmethod = "finetune"\nfrom = "pre"\n',
+    )
+    runs = {r.name: r for r in plan_grid(path, tmp_path).runs}
+    # the config's module order, whatever the row's
+    assert runs["two"].config.module_names == runs["two_only"].config.module_names == (
+        "health", "shooting")  # fmt: skip
+    assert set(runs["two"].config.pretrain_maps) == {"health", "shooting"}
+    assert runs["all"].config.module_names == runs["pre"].config.module_names
+    assert len(runs["pre"].config.module_names) == 5
 
 
 def test_a_config_without_a_grid_is_refused(tmp_path):

@@ -53,17 +53,19 @@ def build_agent(
 
 
 def weights_file_modules(cfg: Config, path: Path, bias: bool) -> list[Module]:
-    """The modules a weights file holds (in the config's module order), built from the
-    config's grids with or without the bias feature. Refuses a file without modules, or
-    with a module the config does not define."""
+    """The config's modules that a weights file holds (in the config's module order),
+    built from the config's grids with or without the bias feature; modules of the file
+    that the config does not name do not play (a grid row of some of a pretraining's
+    modules). Refuses a file without any of the config's modules."""
     stored = load_weights(path).modules
     if not stored:
         raise QdError(f"{path}: holds no module weights")
-    unknown = [m for m in stored if m not in cfg.modules]
-    if unknown:
-        known = ", ".join(cfg.module_names)
-        raise QdError(f"{path}: holds module {unknown[0]!r}, which the config lacks ({known})")
     names = tuple(m for m in cfg.module_names if m in stored)
+    if not names:
+        known = ", ".join(cfg.module_names)
+        raise QdError(
+            f"{path}: holds modules {', '.join(stored)}, none of which the config has ({known})"
+        )
     return build_modules(cfg.modules, names, cfg.game.fov, bias)
 
 

@@ -71,7 +71,6 @@ def _experiment_run(
     method = t.string("method", choices=EXPERIMENT_METHODS, what="method")
     allowed = {
         "steps": method != "evaluate",
-        "modules": method in ("pretrain", "finetune_modules"),
         "from": method in FINETUNE_METHODS,
         "weights": method == "evaluate",
         "map": method in ("evaluate", "finetune_modules"),
@@ -130,8 +129,11 @@ def _experiment(
             rt.fail(key, f"no run named {dep!r} in the grid (runs: {', '.join(by_name)})")
         if key == "from" and src.method != "pretrain":
             rt.fail(key, f"{dep!r} is a {src.method} run; finetuning starts from a pretrain run")
-        if key == "from" and set(src.modules) != set(module_names):
-            rt.fail(key, f"{dep!r} pretrains only {', '.join(src.modules)}; finetuning needs all")
+        # finetune_modules' `modules` are those it finetunes alone: it needs them all.
+        needs = module_names if run.method == "finetune_modules" else run.modules
+        lacks = [m for m in needs if m not in src.modules]
+        if key == "from" and lacks:
+            rt.fail(key, f"{dep!r} does not pretrain {', '.join(lacks)}, which this run needs")
         if key == "weights" and src.method == "evaluate":
             rt.fail(key, f"{dep!r} is an evaluate run: it has no weights")
         if run.seeds > src.seeds:

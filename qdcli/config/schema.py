@@ -184,8 +184,9 @@ class ExperimentRun:
     method: str  # one of EXPERIMENT_METHODS
     seeds: int  # seeds 0..seeds-1
     steps: int | None  # learning steps (per module for pretrain); None: the method's
-    modules: tuple[str, ...]  # pretrain: the modules to pretrain (default all five);
-    # finetune_modules: the modules finetuned alone (the others play frozen in evaluation)
+    modules: tuple[str, ...]  # pretrain: the modules to pretrain (default all);
+    # finetune_modules: the modules finetuned alone (the others play frozen in evaluation);
+    # any other method: the agent's modules, a subset of the config's (default all)
     from_run: str | None  # finetune*: the grid's pretrain run (TOML `from`)
     weights: str | None  # evaluate: the grid's training run whose weights are evaluated
     map: str | None  # evaluate: default evaluation.map; finetune_modules: its training map

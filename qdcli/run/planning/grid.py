@@ -125,14 +125,29 @@ def _order(runs: list[ExperimentRun]) -> list[ExperimentRun]:
 
 
 def _with_settings(cfg: Config, spec: ExperimentRun) -> Config:
-    """The file's config with the run's own changes: its `set` table, and the training
-    map of a finetune_modules run. Applied before the command line's budget options."""
+    """The file's config with the run's own changes: its `set` table, the training map
+    of a finetune_modules run, and the agent's modules of a run that names them (the
+    config narrowed to those). Applied before the command line's budget options."""
     changes = dict(spec.settings)
     if spec.method == "finetune_modules" and spec.map is not None:
         changes["methods.finetune_modules.maps"] = [spec.map]
-    if not changes:
+    if changes:
+        cfg = override(cfg, changes, origin=f"{cfg.source}: run {spec.name!r} set")
+    if spec.method not in ("pretrain", "finetune_modules"):
+        cfg = only_modules(cfg, spec.modules)
+    return cfg
+
+
+def only_modules(cfg: Config, names: tuple[str, ...]) -> Config:
+    """`cfg` with only the modules `names` (and their pretraining maps): a grid row whose
+    agent is some of the config's modules, over a pretraining shared with other rows."""
+    if set(names) == set(cfg.modules):
         return cfg
-    return override(cfg, changes, origin=f"{cfg.source}: run {spec.name!r} set")
+    return replace(
+        cfg,
+        modules={n: m for n, m in cfg.modules.items() if n in names},
+        pretrain_maps={n: m for n, m in cfg.pretrain_maps.items() if n in names},
+    )
 
 
 def plan_grid(path: Path, results: Path, overrides: Overrides = Overrides()) -> Grid:
