@@ -9,6 +9,7 @@ from thesis_names import MAP_NAMES
 from typer.testing import CliRunner
 
 from qdcli.cli.app import app
+from qdcli.data import map_source_names
 from qdcli.errors import QdError
 from qdcli.world.engine import check_map
 from qdcli.world.map_build import MAP_SOURCES_DIR, build_all, build_map, load, map_summary
@@ -16,8 +17,10 @@ from qdcli.world.mapsource import load_source
 from qdcli.world.udmf import level_from_rooms, signed_area
 from qdcli.world.wad import pack_wad, read_wad
 
+SHIPPED = map_source_names()  # every shipped source: the thesis's maps and the ones beyond it
 
-@pytest.mark.parametrize("name", MAP_NAMES)
+
+@pytest.mark.parametrize("name", SHIPPED)
 def test_committed_wad_equals_a_fresh_build(name):
     committed = (MAP_SOURCES_DIR / f"{name}.wad").read_bytes()
     assert build_map(name) == committed, f"maps/{name}.wad is stale: run `qd maps build`"
@@ -26,7 +29,7 @@ def test_committed_wad_equals_a_fresh_build(name):
 def test_build_all_writes_identical_bytes_twice(tmp_path):
     first = {p.name: p.read_bytes() for p in build_all(tmp_path / "a")}
     second = {p.name: p.read_bytes() for p in build_all(tmp_path / "b")}
-    assert first == second and len(first) == len(MAP_NAMES)
+    assert first == second and len(first) == len(SHIPPED)
     assert not list((tmp_path / "a").glob(".*tmp"))  # no temp files left behind
 
 
@@ -68,6 +71,22 @@ def test_summary_counts(name):
         assert set(s["items"]) == {"medikit", "shell", "shellbox", "green_armor", "blue_armor"}
     if name == "navigation_practice":
         assert s["rooms"] == 2 and s["starts"] >= 4 and s["n_items"] == 0
+
+
+def test_dodge_practice_is_a_hall_below_an_unreachable_ledge_of_imps():
+    """No items, no shells, imps only on the ledge; each step from the hall up to the
+    ledge is higher than the 24 units a player (or an imp, down) can step."""
+    src = load("dodge_practice")
+    s = map_summary("dodge_practice")
+    assert s["n_items"] == 0 and s["shells"] == 0 and s["health"] == 100
+    assert s["monsters"] == {"imp": 4} and s["spawn"] == "placed" and s["ends"] == "none"
+    hall, kerb, ledge = (src.room_names.index(n) for n in ("hall", "kerb", "ledge"))
+    floors = [src.rooms[i].sector.floor for i in (hall, kerb, ledge)]
+    assert floors[1] - floors[0] > 24 and floors[2] - floors[1] > 24
+    assert {src.room_of(t.x, t.y) for t in src.things} == {ledge}
+    assert all(src.room_of(x, y) == hall for x, y, _ in src.starts)
+    groups, level = _components("dodge_practice")
+    assert len(groups) == 1  # one space: the imps see (and shoot) the player across the steps
 
 
 def _floor_area(name):
@@ -286,7 +305,7 @@ def test_cli_check_broken_wad_exits_2(tmp_path):
 def test_cli_build_into_a_folder_matches_committed(tmp_path):
     result = runner.invoke(app, ["maps", "build", "--out", str(tmp_path)])
     assert result.exit_code == 0, result.output
-    for name in MAP_NAMES:
+    for name in SHIPPED:
         assert (tmp_path / f"{name}.wad").read_bytes() == (
             MAP_SOURCES_DIR / f"{name}.wad"
         ).read_bytes()
