@@ -35,6 +35,7 @@ def test_config_by_name_is_the_shipped_file():
         "arbitrators",
         "epsilon_study",
         "medium",
+        "projectile",
         "quick",
         "thesis",
     )
@@ -44,8 +45,8 @@ def test_config_by_name_is_the_shipped_file():
     assert code == 2
     assert out.strip() == (
         "qd: error: 'quik': no such config file or shipped config "
-        "(shipped: ablations, arbitrators, epsilon_study, medium, quick, thesis; or give a "
-        "path to a .toml file)"
+        "(shipped: ablations, arbitrators, epsilon_study, medium, projectile, quick, thesis; "
+        "or give a path to a .toml file)"
     )
 
 
@@ -58,6 +59,7 @@ def test_init_copies_configs_and_maps_whose_configs_play_the_copies(tmp_path):
         "arbitrators.toml",
         "epsilon_study.toml",
         "medium.toml",
+        "projectile.toml",
         "quick.toml",
         "thesis.toml",
     ]
@@ -66,7 +68,7 @@ def test_init_copies_configs_and_maps_whose_configs_play_the_copies(tmp_path):
     assert (mine / "maps" / "validation.wad").read_bytes() == (
         maps_dir() / "validation.wad"
     ).read_bytes()
-    assert "wrote 6 configs" in out and "qd maps build --src" in out
+    assert "wrote 7 configs" in out and "qd maps build --src" in out
     cfg = load_config(mine / "experiments" / "quick.toml")  # base = thesis.toml, copied too
     assert {m.wad for m in cfg.maps.values()} == {
         str((mine / "maps" / f"{name}.wad").resolve()) for name in cfg.maps
@@ -84,7 +86,7 @@ def test_init_never_overwrites(tmp_path):
     assert code == 2 and len(out.strip().splitlines()) == 1
     first = tmp_path / "experiments" / "ablations.toml"
     assert (
-        out == f"qd: error: {first} already exists (and 19 more); qd init never overwrites a file\n"
+        out == f"qd: error: {first} already exists (and 22 more); qd init never overwrites a file\n"
     )
     assert edited.read_text() == "# mine\n"
 

@@ -74,13 +74,19 @@ def test_every_map_has_a_scalar_and_a_vector_id():
         "qd/NavigationPractice-v0",
         "qd/DeathmatchPractice-v0",
         "qd/Validation-v0",
+        "qd/DodgePractice-v0",
     ]
     assert list(MO_ENV_IDS.values()) == [i.replace("-v0", "-mo-v0") for i in ENV_IDS.values()]
     for m in MAP_NAMES:
         assert gym.spec(ENV_IDS[m]).kwargs == {"map_name": m}
         assert gym.spec(MO_ENV_IDS[m]).entry_point == "qdcli.envs.mo:MODoomEnv"
+    # A map beyond the thesis plays the shipped config that declares it.
+    assert gym.spec(ENV_IDS["dodge_practice"]).kwargs == {
+        "map_name": "dodge_practice",
+        "config": "projectile",
+    }
     qdcli.envs.register_envs()  # again: no duplicate-registration warning, nothing changes
-    assert sum(k.startswith("qd/") for k in gym.registry) == 14
+    assert sum(k.startswith("qd/") for k in gym.registry) == 16
 
 
 @pytest.mark.parametrize(

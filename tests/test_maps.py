@@ -9,6 +9,7 @@ from thesis_names import MAP_NAMES
 from typer.testing import CliRunner
 
 from qdcli.cli.app import app
+from qdcli.config import load_config
 from qdcli.data import map_source_names
 from qdcli.errors import QdError
 from qdcli.world.engine import check_map
@@ -87,6 +88,17 @@ def test_dodge_practice_is_a_hall_below_an_unreachable_ledge_of_imps():
     assert all(src.room_of(x, y) == hall for x, y, _ in src.starts)
     groups, level = _components("dodge_practice")
     assert len(groups) == 1  # one space: the imps see (and shoot) the player across the steps
+
+
+def test_dodge_practice_config_ends_on_death_or_timeout_not_no_ammo():
+    """The player starts without shells: the runner's no_ammo rule would end every
+    episode at once, so the map's config must not name it."""
+    cfg = load_config("projectile")
+    m = cfg.maps["dodge_practice"]
+    assert load("dodge_practice").shells == 0 and m.ends_on == ("death", "timeout")
+    assert m.score.survival == 1.0 and m.timeout == 2100
+    assert cfg.pretrain_maps["projectile"] == "dodge_practice"
+    assert cfg.modules["projectile"].grid.kinds == ("imp_fireball",)
 
 
 def _floor_area(name):
