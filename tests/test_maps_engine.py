@@ -10,14 +10,17 @@ import subprocess
 import sys
 from collections import Counter
 
+import numpy as np
 import pytest
 import vizdoom
 from thesis_names import MAP_NAMES
 
-from qdcli.config import BUTTONS
+from qdcli.config import BUTTONS, load_config
+from qdcli.observation import Kind
 from qdcli.world.engine import GAME_VARIABLES, SHOTS_VARIABLE
 from qdcli.world.map_build import MAP_SOURCES_DIR, load
 from qdcli.world.mapsource import ITEM_ACTORS, MONSTER_ACTORS
+from qdcli.world.session import GameSession
 
 pytestmark = pytest.mark.engine
 
@@ -285,6 +288,82 @@ def test_every_timed_spawn_arrives_with_the_player_on_its_spot(map_game):
             assert c["DoomImp"] + c["DeadDoomImp"] == 6 + k + 1, (seed, k)
             if k == 3:
                 game.send_game_command("kill monsters")
+
+
+def _dodge_session(**kwargs) -> tuple[GameSession, int]:
+    """A session on dodge_practice as experiments/projectile.toml plays it, and the episode
+    tic its timeout falls on (the timeout counts from episode_start_time)."""
+    cfg = load_config("projectile")
+    m = cfg.maps["dodge_practice"]
+    return GameSession(m, cfg.game, **kwargs), cfg.game.episode_start_time + m.timeout
+
+
+def test_dodge_practice_imps_shoot_an_idle_player_dead_and_cannot_be_shot():
+    """The imps' fireballs reach the player, qd labels them imp_fireball, and the player,
+    pressing ATTACK all the time, fires nothing and kills nothing: it dies before the timeout."""
+    session, last_tic = _dodge_session()
+    attack = BUTTONS.index("ATTACK")
+    with session:
+        obs = session.new_episode(seed=0)
+        assert (obs.health, obs.shells, obs.shots) == (100, 0, 0)
+        kinds, hits, health = set(), 0, obs.health
+        while not obs.done:
+            obs = session.step(attack)  # no shells: the shotgun fires nothing
+            kinds.update(obs.objects.kind.tolist())
+            hits += obs.health < health
+            health = obs.health
+        assert obs.end_reason == "death" and session.episode_tic() < last_tic
+        assert Kind.IMP_FIREBALL in kinds and hits >= 4  # a fireball takes 3-24 health
+        assert (obs.kills, obs.shots, obs.shells) == (0, 0, 0)
+
+
+def test_dodge_practice_a_surviving_player_times_out_and_never_climbs_the_ledge():
+    """In god mode, walking into the kerb and strafing along it for the whole episode: the
+    player stays in the hall (the kerb starts at y = 192, radius 16) and the episode ends
+    at the timeout, reported as such."""
+    session, last_tic = _dodge_session(extra_args=("+sv_cheats 1",))
+    walk = [BUTTONS.index(b) for b in ("MOVE_FORWARD", "MOVE_RIGHT", "MOVE_FORWARD", "MOVE_LEFT")]
+    with session:
+        obs = session.new_episode(seed=1)
+        session.game.send_game_command("god")
+        top = obs.y
+        while not obs.done:
+            obs = session.step(walk[(obs.step // 50) % len(walk)])
+            top = max(top, obs.y)
+        assert obs.end_reason == "timeout" and session.episode_tic() == last_tic
+        assert 150 < top <= 192 - 16 + 0.5  # it got to the kerb and no farther
+
+
+def test_dodge_practice_imps_stay_up_and_fireball_labels_carry_their_velocity(map_game):
+    """Random play in god mode: the imps never leave the ledge (floor 96, from y = 384).
+    Each fireball label's object_velocity is its motion per tic: in flight, its position
+    moves by exactly 3 x velocity in a 3-tic step; once it hits, the label stays
+    (exploding, harmless) with velocity 0 (docs/engine.md)."""
+    game = map_game("dodge_practice", labels=True)
+    game.set_seed(2)
+    game.new_episode()
+    game.send_game_command("god")
+    rng = np.random.default_rng(0)
+    prev, flying, exploding = {}, 0, 0
+    for _ in range(300):
+        state = game.get_state()
+        imps = [o for o in state.objects if o.name == "DoomImp"]
+        assert len(imps) == 4 and all(o.position_z == 96 and o.position_y >= 384 for o in imps)
+        balls = {lb.object_id: lb for lb in state.labels if lb.object_name == "DoomImpBall"}
+        for i, lb in balls.items():
+            v = (lb.object_velocity_x, lb.object_velocity_y)
+            p = prev.get(i)
+            pv = None if p is None else (p.object_velocity_x, p.object_velocity_y)
+            if v != (0, 0) and pv not in (None, (0, 0)):  # in flight on both steps
+                assert lb.object_position_x - p.object_position_x == pytest.approx(3 * v[0])
+                assert lb.object_position_y - p.object_position_y == pytest.approx(3 * v[1])
+                assert 9 < np.hypot(*v) < 10  # 10 units a tic, a little of it vertical
+                flying += 1
+            exploding += v == (0, 0)
+        prev = balls
+        game.make_action(np.eye(len(BUTTONS), dtype=int)[rng.integers(len(BUTTONS))].tolist(), 3)
+    assert flying >= 50 and exploding >= 5
+    assert game.get_game_variable(vizdoom.GameVariable.KILLCOUNT) == 0
 
 
 _RUN = """
