@@ -9,6 +9,10 @@ features, as in qdcli.agent.modular_agent; every arbitrator is ε-greedy on the 
     modular_q         argmax_a Σ_j Q_j(s, a)             r_j + γ max_b Q_j(s', b)       (Q-learning)
     top_q             the top module's greedy action     r_j + γ Q_j(s', a')            (Sarsa)
     monolithic        argmax_a Q(s, a), Q = Σ_j Q_j      one target Σ_j r_j + γ Q(s', a')
+    w_learning        the greedy action of the module    r_j + γ max_b Q_j(s', b)       (Q-learning)
+                      with the highest W_j(s)            plus W_j, learned (below)
+    arbi_q            the greedy action of the module    r_j + γ max_b Q_j(s', b)       (Q-learning)
+                      an arbiter's Q_arb(s, ·) picks     plus Q_arb, Sarsa(0) (below)
 
 a' is the action the agent actually takes in s'. q_decomposition is thesis Algorithm 3.
 modular_q (Humphrys' modular Q-learning) changes only the bootstrap: each module assumes
@@ -32,6 +36,47 @@ w_j (so Q(s, a) = Σ_j w_j[a] · x_j(s) exactly), but there is one TD error
 δ = Σ_j r_j + γ Q(s', a') − Q(s, a), and every active feature of every module moves by
 step · δ, step = α (or α / total active features with normalize_alpha). Q(s, a) is
 summed block by block in module order. With a single module it is Q-decomposition.
+
+w_learning is Humphrys' W-learning (Humphrys 1996, "Action selection methods using
+reinforcement learning", SAB 4, pp. 135-144; his thesis of the same title, Cambridge
+1997, tech. report UCAM-CL-TR-426): besides Q_j, each module learns W_j(s) = u_j · x_j(s)
+(one weight row u_j over its own features, starting at 0), what module j loses in s when
+it is not obeyed. Acting: the modules with features compete; the winners are those
+whose W_j(s) equals the highest one, and the candidate actions are the greedy actions of
+all winners (exact float equality, ascending, one uniform draw as top_q; every action if
+no module competes); ε-greedy over actions as usual. Learning, per transition
+(s, a, r, s'): every module learns Q_j by Q-learning (modular_q's update), and every
+module j with features in s that was not obeyed there, i.e. Q_j(s, a) < max_b Q_j(s, b),
+also moves its W value towards the loss of not being obeyed,
+    d_j = max_b Q_j(s, b) − (r_j + γ max_b Q_j(s', b))   (the target is r_j at a terminal)
+    u_j[x_j(s)] += step · (d_j − W_j(s)),   step = α (α / active features of j with
+normalize_alpha), as its Q update. Q_j(s, ·) and W_j(s) are read before this transition's
+updates (weights of one module's Q and W never overlap).
+
+arbi_q is a learned arbiter over the modules ("Arbi-Q": a top-level learner whose
+actions are "obey module j", Lin's 1993 Hierarchical Q-learning as Humphrys' thesis,
+1997, ch. 3, describes and tests it: a switch learning Q(x, i) over which module i to
+obey; Whitehead, Karlsson & Tenenberg 1993 style hierarchical selection): a linear
+Q_arb(s, j) = Σ_i v_i[j] · x_i(s) over x(s) = every module's features concatenated (as
+monolithic's, stored as per-module blocks v_i of shape (n_modules, n_features_i),
+starting at init_weight as the monolithic learner's Q does; summed block by block in
+module order). Acting: with probability ε a module drawn uniformly from all of them,
+else a module j with the highest Q_arb(s, j) (exact ties: one uniform draw); then module
+j's greedy action (its exact ties: one more uniform draw; a module without features
+has Q_j = 0 everywhere, so every action). The arbiter learns Sarsa(0) over its own
+choices on the summed reward: δ = Σ_j r_j + γ Q_arb(s', j') − Q_arb(s, j) (Σ_j r_j at a
+terminal), every active feature of s moves v_i[j] by step · δ, step = α (α / total
+active features with normalize_alpha), as monolithic's update. The modules learn by
+Q-learning (modular_q): obeying j means taking j's greedy action, so the arbiter needs
+Q_j of j's own greedy policy; Sarsa on the arbiter's mixed choices would make Q_j the
+value of a policy that obeying j never follows.
+
+Priorities (`agent.priorities`, acting only; learning and the obey statistics as
+above): module j's priority factor p_j ≥ 0, a piecewise-linear function of one game
+variable, weighs what module j brings to the comparison in s: the sums take
+Σ_j p_j Q_j(s, a) (q_decomposition, modular_q, monolithic's blocks), top_q compares
+p_j Q_j(s, a), w_learning p_j W_j(s), arbi_q p_j Q_arb(s, j). A module without a
+priority has p_j = 1; without any priority nothing is multiplied.
 """
 
 from __future__ import annotations
@@ -54,6 +99,14 @@ class Arbitrator:
     obey_rates: bool  # whether per-module obey statistics mean something
     weights: str  # what a module's weights estimate
     source: str  # the thesis's and the literature's definition
+    # The two learned arbitrations (each adds arbitration weights, `arbitration_rows`):
+    w_values: bool = False  # learn W_j(s) per module, act by the highest (w_learning)
+    arbiter: bool = False  # learn Q_arb(s, j) over modules, act by it (arbi_q)
+
+    def arbitration_rows(self, n_modules: int) -> int:
+        """Rows of each module's arbitration weights (over its own features): 1 (its W
+        row), n_modules (the arbiter's block: a row per module to obey), or 0 (none)."""
+        return n_modules if self.arbiter else int(self.w_values)
 
 
 # The registry: a new arbitrator is a row here (and, for a new acting or learning rule,
@@ -79,6 +132,21 @@ ARBITRATOR_ROWS = (
         "monolithic", False, False, True, False,
         weights="blocks of one joint Q(s, a) = Σ_j w_j[a] · x_j(s) on the summed reward",
         source="the control: one linear Sarsa(0) learner (Sutton & Barto 2018, 10.2)",
+    ),
+    Arbitrator(
+        "w_learning", False, True, False, True, w_values=True,
+        weights="Q_j of module j's own greedy policy, as modular_q; plus W_j(s), what "
+                "module j loses when it is not obeyed (arbitration weights)",
+        source="Humphrys 1996, W-learning (SAB 4: 'Action selection methods using "
+               "reinforcement learning', 135-144); Humphrys' thesis 1997 (UCAM-CL-TR-426)",
+    ),
+    Arbitrator(
+        "arbi_q", False, True, False, True, arbiter=True,
+        weights="Q_j of module j's own greedy policy, as modular_q; plus the arbiter's "
+                "Q_arb(s, j) of obeying module j on the summed reward (arbitration weights)",
+        source="Arbi-Q: a top-level learner over modules, Lin 1993 (Hierarchical "
+               "Q-learning) as Humphrys' thesis 1997 (ch. 3) tests it / Whitehead, Karlsson "
+               "& Tenenberg 1993 style hierarchical selection; Sarsa(0) over its choices here",
     ),
 )  # fmt: skip
 ARBITRATORS = {a.name: a for a in ARBITRATOR_ROWS}

@@ -6,6 +6,7 @@ here, so the hyperparameters an agent is made with cannot drift between them.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,7 @@ from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.modules import Module, build_modules
 from qdcli.agent.weights import (
     ModuleWeights,
+    load_arbitration_weights,
     load_init_weights,
     load_weights,
     module_fingerprint,
@@ -34,7 +36,9 @@ def build_agent(
 
     init_weights: a weights file to start from (finetune, evaluation), converted to the
     modules' layouts, or one matrix per module already in their layouts; None: every
-    weight is `agent.init_weight`.
+    weight is `agent.init_weight`. A file's arbitration weights (w_learning, arbi_q)
+    come along where they fit the agent (weights.load_arbitration_weights); otherwise,
+    and from matrices, the arbitration starts afresh.
     """
     agent = ModularAgent.from_config(
         cfg.agent,
@@ -45,6 +49,10 @@ def build_agent(
         rng=rng,
     )
     if isinstance(init_weights, Path):
+        rows = agent.arbitration_rows
+        extra = load_arbitration_weights(init_weights, cfg, modules, rows) if rows else None
+        for m, x in zip(modules, extra or (), strict=False):
+            agent.set_arbitration_weights(m.name, x)
         init_weights = load_init_weights(init_weights, cfg, modules)
     if init_weights is not None:
         for m, w in zip(modules, init_weights, strict=True):
@@ -118,11 +126,14 @@ def write_final_weights(
     frozen_from: dict[str, Path | None],
     *,
     joint_run: bool,
+    arbitration: dict[str, np.ndarray] | None = None,
 ) -> None:
     """A seed's weights.npz: each finished module's weights (with its phase's `bias`),
     and each frozen module's exactly as its init file holds them, in the config's
     order. joint_run: a phase trained several modules together, so that a monolithic
-    agent's blocks are one joint Q (weights.py)."""
+    agent's blocks are one joint Q (weights.py). arbitration: the arbitration weights of
+    the last phase that learned any, written only if that phase's agent held every
+    module of the file (weights.py)."""
     actions = cfg.game.actions
     entries = []
     for name in cfg.module_names:
@@ -130,6 +141,10 @@ def write_final_weights(
             fingerprint = module_fingerprint(actions, cfg.modules[name])
             entries.append(ModuleWeights(name, finished[name], bias[name], fingerprint))
         elif frozen_from.get(name) is not None:
-            entries.append(load_weights(frozen_from[name]).modules[name])
+            entries.append(replace(load_weights(frozen_from[name]).modules[name], arbitration=None))
     joint = cfg.agent.arbitrator == "monolithic" and joint_run
-    save_weights(path, actions, entries, joint=joint)
+    arbitrator = None
+    if arbitration and set(arbitration) == {e.name for e in entries}:
+        entries = [replace(e, arbitration=arbitration[e.name]) for e in entries]
+        arbitrator = cfg.agent.arbitrator
+    save_weights(path, actions, entries, joint=joint, arbitrator=arbitrator)

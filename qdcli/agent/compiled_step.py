@@ -16,7 +16,15 @@ from __future__ import annotations
 import numpy as np
 
 from qdcli.agent.encoder import RAY_MISMATCH, FeatureEncoder, _encode
-from qdcli.agent.kernels import BAD_INDEX, choose_and_learn, record_and_learn
+from qdcli.agent.kernels import (
+    ARBITER,
+    BAD_INDEX,
+    PRIORITY,
+    choose_and_learn,
+    priority_factors,
+    record_and_learn,
+    settle,
+)
 from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.modules import Module, explorer_module
 from qdcli.agent.step_rules import N_EVENTS, count_events, module_reward
@@ -44,6 +52,9 @@ STEP_FIELDS = (
     # the episode: two feature buffers (s and s'), (which holds s, the action in s),
     # the last game variables, this step's events and rewards, the tally
     "feats", "cursor", "prev", "events", "rewards", "tally",
+    # the arbitration (ModularAgent.kernel_arrays): priority factors and the acting rule's
+    # values, arbi_q's module in s and s', the priority tables
+    "arb", "picks", "prio_index", "prio_at",
 )  # fmt: skip
 
 
@@ -88,6 +99,10 @@ def step_fields(
         events=np.zeros(N_EVENTS),
         rewards=np.zeros(m),
         tally=np.zeros(len(TALLY)),
+        arb=k.arb if learn else k.arb.copy(),
+        picks=k.picks if learn else k.picks.copy(),
+        prio_index=k.prio_index,
+        prio_at=k.prio_at,
     )
 
 
@@ -126,24 +141,27 @@ def learn_step(c, v, kind, distance, bearing, rays, done, died, alpha, epsilon):
         for j in range(rewards.shape[0]):
             c.returns[j] += rewards[j]
         if c.end_flags:
-            record_and_learn(c.w, c.layout, s, action, s, 0, c.q, rewards, c.counters, lr,
-                             c.end_flags)  # fmt: skip
+            record_and_learn(c.w, c.layout, s, action, s, 0, c.q, c.arb, c.picks, rewards,
+                             c.counters, lr, c.end_flags)  # fmt: skip
         return END
     s2 = c.feats[1 - turn]
     n = _encode(c.spec, c.edges, c.max_r, c.rules, c.seen, kind, distance, bearing, rays, v, s2)
     if n == RAY_MISMATCH:
         return RAY_MISMATCH
+    if c.choose_flags & PRIORITY:  # the factors of the choice in s', from its variables
+        priority_factors(c.prio_index, c.prio_at, v, c.arb)
     explore = -1  # the ε draw before the Q values, as the Python agent draws it
-    if epsilon > 0.0 and c.rng.random() < epsilon:
-        explore = c.rng.integers(0, c.n_actions)
-    answer = choose_and_learn(c.w, c.layout, s, action, s2, c.q, c.ties, rewards, c.returns,
-                              c.counters, lr, c.step_flags, c.choose_flags, explore)  # fmt: skip
+    if epsilon > 0.0 and c.rng.random() < epsilon:  # arbi_q explores over modules
+        explore = c.rng.integers(0, c.layout.shape[1] if c.choose_flags & ARBITER else c.n_actions)
+    answer = choose_and_learn(c.w, c.layout, s, action, s2, c.q, c.ties, c.arb, c.picks, rewards,
+                              c.returns, c.counters, lr, c.step_flags, c.choose_flags,
+                              explore)  # fmt: skip
     if answer == BAD_INDEX:
         return BAD_INDEX
     if answer < 0:  # -k: k greedy candidates tie
-        answer = c.ties[c.rng.integers(0, -answer)]
-        record_and_learn(c.w, c.layout, s, action, s2, answer, c.q, rewards, c.counters, lr,
-                         c.step_flags)  # fmt: skip
+        answer = settle(c.rng, -answer, c.q, c.ties, c.picks, c.choose_flags)
+        record_and_learn(c.w, c.layout, s, action, s2, answer, c.q, c.arb, c.picks, rewards,
+                         c.counters, lr, c.step_flags)  # fmt: skip
     c.cursor[0] = 1 - turn
     c.cursor[1] = answer
     return answer

@@ -9,6 +9,14 @@ A monolithic agent's file (qdcli.agent.arbitrators) has the same layout: its one
 vector split into the per-module blocks, Q(s, a) = Σ_j w_j[a] · x_j(s). The header's
 `joint` flag says so: the blocks are parts of one Q, not each module's value, so only a
 monolithic agent may start from or play them (`load_init_weights` refuses the others).
+
+The learned arbitrations (w_learning, arbi_q) add per module its arbitration weights, a
+(rows, features) matrix over the module's features (`a_<name>`, its shape in the
+module's header entry), and the header names their `arbitrator`. A file holds them only
+when one agent learned all of its modules together (a pretraining file, five agents of
+one module each, has none); an agent of that arbitrator and those modules built from
+the file gets them back (`load_arbitration_weights`), every other agent ignores them.
+Files without them (every other arbitrator's, and every older file) are unchanged.
 """
 
 from __future__ import annotations
@@ -47,6 +55,7 @@ class ModuleWeights:
     weights: np.ndarray  # (n_actions, n_features), float64
     bias: bool  # the last column is the constant feature's
     fingerprint: str
+    arbitration: np.ndarray | None = None  # (rows, n_features) float64 (module docstring)
 
 
 @dataclass(frozen=True)
@@ -54,11 +63,21 @@ class WeightsFile:
     actions: tuple[str, ...]
     modules: dict[str, ModuleWeights]
     joint: bool = False  # blocks of one monolithic Q (absent in the header: False)
+    arbitrator: str | None = None  # whose arbitration weights the modules hold, if any
 
 
 def save_weights(
-    path: Path, actions: tuple[str, ...], modules: list[ModuleWeights], *, joint: bool = False
+    path: Path,
+    actions: tuple[str, ...],
+    modules: list[ModuleWeights],
+    *,
+    joint: bool = False,
+    arbitrator: str | None = None,
 ) -> None:
+    """arbitrator: names the modules' arbitration weights; required with them."""
+    extra = [m for m in modules if m.arbitration is not None]
+    if extra and (arbitrator is None or len(extra) != len(modules)):
+        raise ValueError("arbitration weights need every module's and the arbitrator's name")
     header = {
         "format": FORMAT,
         "actions": list(actions),
@@ -68,13 +87,22 @@ def save_weights(
                 "bias": m.bias,
                 "fingerprint": m.fingerprint,
                 "shape": list(m.weights.shape),
+                **(
+                    {"arbitration_shape": list(m.arbitration.shape)}
+                    if m.arbitration is not None
+                    else {}
+                ),  # fmt: skip
             }
             for m in modules
         ],
     }
     if joint:  # only then: every other file stays byte-identical to the format's first form
         header["joint"] = True
+    if extra:  # likewise
+        header["arbitrator"] = arbitrator
     arrays = {f"w_{m.name}": np.asarray(m.weights, dtype=np.float64) for m in modules}
+    for m in extra:
+        arrays[f"a_{m.name}"] = np.asarray(m.arbitration, dtype=np.float64)
     write_bytes(path, archive_bytes(header, arrays))
 
 
@@ -178,14 +206,29 @@ def load_weights(path: Path) -> WeightsFile:
             w = np.asarray(arrays[f"w_{m['name']}"], dtype=np.float64)
             if list(w.shape) != m["shape"] or w.shape[0] != len(header["actions"]):
                 raise ValueError(f"module {m['name']}: matrix shape {w.shape} is inconsistent")
-            modules[m["name"]] = ModuleWeights(m["name"], w, bool(m["bias"]), m["fingerprint"])
+            extra = None
+            if "arbitration_shape" in m:
+                extra = np.asarray(arrays[f"a_{m['name']}"], dtype=np.float64)
+                if list(extra.shape) != m["arbitration_shape"] or extra.ndim != 2 or (
+                    extra.shape[1] != w.shape[1]
+                ):  # fmt: skip
+                    raise ValueError(f"module {m['name']}: arbitration shape {extra.shape}")
+            modules[m["name"]] = ModuleWeights(
+                m["name"], w, bool(m["bias"]), m["fingerprint"], extra
+            )
         actions = tuple(header["actions"])
         joint = header.get("joint", False)
         if not isinstance(joint, bool):
             raise ValueError(f"joint must be true or false, got {joint!r}")
+        arbitrator = header.get("arbitrator")
+        with_extra = [m.arbitration is not None for m in modules.values()]
+        if arbitrator is not None and (not isinstance(arbitrator, str) or not all(with_extra)):
+            raise ValueError(f"arbitrator {arbitrator!r} without every module's weights")
+        if arbitrator is None and any(with_extra):
+            raise ValueError("arbitration weights without their arbitrator")
     except (ValueError, KeyError, TypeError) as err:
         raise QdError(f"{path}: corrupt weights file ({err})") from None
-    return WeightsFile(actions, modules, joint)
+    return WeightsFile(actions, modules, joint, arbitrator)
 
 
 def check_compatible(
@@ -252,6 +295,30 @@ def transfer_weights(
         return np.ascontiguousarray(grid)
     bias = src[:, sb] if sb is not None else np.full(n_actions, float(fill))
     return np.insert(grid, db, bias, axis=1)
+
+
+def load_arbitration_weights(
+    path: Path, cfg: Config, modules: list[Module], rows: int
+) -> list[np.ndarray] | None:
+    """The arbitration weights of `modules` from a weights file, converted to each
+    module's layout as `load_init_weights` converts its Q weights; None (the agent's
+    own start) unless the file holds those of cfg's arbitrator for exactly these modules
+    in this order with `rows` rows each (module docstring)."""
+    file = load_weights(path)
+    names = [m.name for m in modules]
+    if file.arbitrator != cfg.agent.arbitrator or list(file.modules) != names:
+        return None
+    out = []
+    for m in modules:
+        stored = check_compatible(file, path, cfg.game.actions, cfg.modules[m.name])
+        assert stored.arbitration is not None  # load_weights: every module's, or none
+        if stored.arbitration.shape[0] != rows:
+            return None
+        src_bias = stored.weights.shape[1] - 1 if stored.bias else None
+        out.append(
+            transfer_weights(stored.arbitration, src_bias, m.n_features, m.layout.bias_index)
+        )
+    return out
 
 
 def load_init_weights(path: Path, cfg: Config, modules: list[Module]) -> list[np.ndarray]:

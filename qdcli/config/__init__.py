@@ -57,6 +57,7 @@ from qdcli.config.schema import (  # noqa: F401
     MethodConfig,
     ModuleConfig,
     ObjectGrid,
+    Priority,
     RewardConfig,
     Schedule,
     ScoreRule,

@@ -26,6 +26,7 @@ from qdcli.config.sections import (
     _map,
     _method,
     _module,
+    check_priority_modules,
 )
 from qdcli.config.writing import _plain, config_to_dict
 from qdcli.data import config_names, shipped_config
@@ -64,6 +65,7 @@ def config_from_dict(data: dict[str, Any], origin: str, source: str | None = Non
     if not modules:
         top.fail("modules", "must define at least one module")
     module_names = tuple(modules)
+    check_priority_modules(top.table("agent"), agent, module_names)
 
     maps_t = top.table("maps")
     for name in maps_t.data:

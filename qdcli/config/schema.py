@@ -141,6 +141,18 @@ class EvalConfig:
 
 
 @dataclass(frozen=True)
+class Priority:
+    """agent.priorities.<module>: at acting time the module's Q values (top_q: its values
+    compared; w_learning: its W value; arbi_q: the arbiter's value of obeying it) count
+    factor(variable) times, piecewise linear through the (value, factor) breakpoints `at`
+    (values increasing, factors >= 0), constant beyond the ends (agent/arbitrators.py)."""
+
+    module: str  # a module of the config
+    variable: str  # a game variable (observation.VARIABLES), e.g. "health"
+    at: tuple[tuple[float, float], ...]  # (value, factor) breakpoints
+
+
+@dataclass(frozen=True)
 class AgentConfig:
     gamma: float
     init_weight: float  # every weight starts here (thesis: 1.0)
@@ -154,6 +166,9 @@ class AgentConfig:
     # stops one step before the engine's timeout, whose end gives no next state, after an
     # ordinary update that bootstraps from that state.
     bootstrap_on_timeout: bool = False
+    # Acting only: module weights in the choice by a game variable; none = every module
+    # counts once (agent/arbitrators.py, Priorities).
+    priorities: tuple[Priority, ...] = ()
 
 
 @dataclass(frozen=True)

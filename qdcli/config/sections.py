@@ -3,6 +3,7 @@ evaluation) from its checked table."""
 
 from __future__ import annotations
 
+import difflib
 import math
 
 from qdcli.config.checking import _LUMP_NAME, RESOLUTIONS, _show, _Table
@@ -20,6 +21,7 @@ from qdcli.config.schema import (
     MethodConfig,
     ModuleConfig,
     ObjectGrid,
+    Priority,
     RewardConfig,
     Schedule,
     ScoreRule,
@@ -41,7 +43,10 @@ def _game(t: _Table) -> GameConfig:
 
 
 def _agent(t: _Table) -> AgentConfig:
-    t.only("gamma", "init_weight", "normalize_alpha", "arbitrator", "bootstrap_on_timeout")
+    t.only(
+        "gamma", "init_weight", "normalize_alpha", "arbitrator", "bootstrap_on_timeout",
+        "priorities",
+    )  # fmt: skip
     return AgentConfig(
         gamma=t.number("gamma", lo=0, hi=1),
         init_weight=t.number("init_weight"),
@@ -49,7 +54,51 @@ def _agent(t: _Table) -> AgentConfig:
         arbitrator=t.name("arbitrator"),  # checked against the registry (agent/arbitrators.py)
         # a key added after runs were made: missing means the old behaviour (terminal)
         bootstrap_on_timeout=t.boolean("bootstrap_on_timeout", default=False),
+        # keys added later still: missing means none (every module counts once)
+        priorities=_priorities(t.table("priorities", {})),
     )
+
+
+def _priorities(t: _Table) -> tuple[Priority, ...]:
+    """agent.priorities: per module name, {variable, at = [[value, factor], ...]}. The
+    names are checked against the config's modules once those are read
+    (`check_priority_modules`)."""
+    out = []
+    for name in t.data:
+        t.name_key(name)
+        row = t.table(name)
+        row.only("variable", "at")
+        variable = row.string("variable", choices=VARIABLES, what="game variable")
+        raw = row.raw("at")
+        if not isinstance(raw, list | tuple) or not raw:
+            row.fail("at", f"must be a non-empty array of [value, factor] pairs, got {_show(raw)}")
+        at = []
+        for i, pair in enumerate(raw):
+            key = f"at[{i}]"
+            if not isinstance(pair, list | tuple) or len(pair) != 2:
+                row.fail(key, f"must be a [value, factor] pair, got {_show(pair)}")
+            point = _Table(row.origin, row.key(key), {"value": pair[0], "factor": pair[1]})
+            value, factor = point.number("value"), point.number("factor", lo=0)
+            if at and value <= at[-1][0]:
+                row.fail(
+                    key,
+                    f"breakpoint values must increase: {_show(value)} after {_show(at[-1][0])}",
+                )
+            at.append((value, factor))
+        out.append(Priority(module=name, variable=variable, at=tuple(at)))
+    return tuple(out)
+
+
+def check_priority_modules(t: _Table, agent: AgentConfig, module_names: tuple[str, ...]) -> None:
+    """agent.priorities may name only the config's modules (t: the agent table)."""
+    for p in agent.priorities:
+        if p.module not in module_names:
+            hint = difflib.get_close_matches(p.module, module_names, n=1)
+            t.fail(
+                f"priorities.{p.module}",
+                f"unknown module {p.module!r} (known: {', '.join(module_names)})"
+                + (f"; did you mean {hint[0]!r}?" if hint else ""),
+            )
 
 
 def _grid(t: _Table) -> ObjectGrid | DistanceGrid:

@@ -38,6 +38,13 @@ def _schedule_dict(s: Schedule) -> dict[str, Any]:
     return {"start": s.start, "end": s.end, "steps": s.steps}
 
 
+def _priorities(cfg: Config) -> dict[str, Any]:
+    return {
+        p.module: {"variable": p.variable, "at": [list(b) for b in p.at]}
+        for p in cfg.agent.priorities
+    }
+
+
 def config_to_dict(cfg: Config) -> dict[str, Any]:
     """The config as plain TOML-able data (every value explicit, no `base`, no `source`);
     `config_from_dict` of it gives back an equal Config."""
@@ -58,6 +65,8 @@ def config_to_dict(cfg: Config) -> dict[str, Any]:
             "normalize_alpha": cfg.agent.normalize_alpha,
             "arbitrator": cfg.agent.arbitrator,
             "bootstrap_on_timeout": cfg.agent.bootstrap_on_timeout,
+            # only when set: a run.toml without priorities reads as every run's before
+            **({"priorities": _priorities(cfg)} if cfg.agent.priorities else {}),
         },
         "modules": {
             name: {

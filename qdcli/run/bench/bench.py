@@ -34,6 +34,7 @@ from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modules import build_modules, features_of
 from qdcli.config import Config
 from qdcli.errors import QdError
+from qdcli.observation import variables_of
 from qdcli.run.loop.compiled_steps import CompiledSteps, engine_step
 from qdcli.world import engine
 from qdcli.world.session import GameSession, resolve_wad
@@ -132,7 +133,7 @@ def bench_stages(cfg: Config, map_name: str, steps: int, core: int) -> dict[str,
             seed += 1
             for m in modules:
                 m.reset(obs)
-            a = agent.begin_episode(features_of(modules, obs), epsilon)
+            a = agent.begin_episode(features_of(modules, obs), epsilon, variables=variables_of(obs))
             compiled.start(obs, a)
             while len(engine_t) < steps:
                 t0 = clock()

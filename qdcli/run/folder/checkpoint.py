@@ -14,7 +14,7 @@ one line, unopened.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +41,9 @@ class Checkpoint:
     done: bool
     n_episode_rows: int  # rows of episodes.parquet / evals.parquet that belong to it
     n_eval_rows: int
+    # module -> arbitration weights (w_learning, arbi_q) of the last phase that learned
+    # any; stored only when there are some, so that every other checkpoint is as before
+    arbitration: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 _INTS = ("phase_index", "phase_step", "total_step", "episode", "eval_index")
@@ -52,7 +55,10 @@ def checkpoint_path(seed_folder: Path) -> Path:
 
 def save_checkpoint(path: Path, ckpt: Checkpoint) -> None:
     arrays: dict[str, np.ndarray] = {}
-    tree = _encode(asdict(ckpt), arrays)
+    fields = asdict(ckpt)
+    if not fields["arbitration"]:
+        del fields["arbitration"]
+    tree = _encode(fields, arrays)
     write_bytes(path, archive_bytes({"format": FORMAT, "checkpoint": tree}, arrays))
 
 
@@ -86,11 +92,12 @@ def _check(ckpt: Checkpoint) -> None:
         raise ValueError(f"done = {ckpt.done!r}")
     if ckpt.agent is not None and not isinstance(ckpt.agent, dict):
         raise ValueError("agent state is not a table")
-    if not isinstance(ckpt.finished, dict):
-        raise ValueError("finished weights are not a table")
-    for name, w in ckpt.finished.items():
-        if not isinstance(w, np.ndarray) or w.dtype != np.float64 or w.ndim != 2:
-            raise ValueError(f"finished weights of {name!r}")
+    for kind, table in (("finished", ckpt.finished), ("arbitration", ckpt.arbitration)):
+        if not isinstance(table, dict):
+            raise ValueError(f"{kind} weights are not a table")
+        for name, w in table.items():
+            if not isinstance(w, np.ndarray) or w.dtype != np.float64 or w.ndim != 2:
+                raise ValueError(f"{kind} weights of {name!r}")
 
 
 def _encode(value, arrays: dict[str, np.ndarray]):

@@ -64,7 +64,8 @@ def new_episode_arrays(fields: dict) -> EpisodeArrays:
 def _new_arrays(var_index, ray_pixels, depth_lut, ends_on_no_ammo, spec, edges, max_r, rules,
                 seen, reward_rows, circles, bump_thresholds, explorer, rng, w, layout, q, ties,
                 returns, counters, lr, step_flags, end_flags, choose_flags, n_actions, feats,
-                cursor, prev, events, rewards, tally):  # fmt: skip
+                cursor, prev, events, rewards, tally,
+                arb, picks, prio_index, prio_at):  # fmt: skip
     """EpisodeArrays(...), compiled once and cached on disk (the proxy's own constructor
     is compiled anew in every process: ~0.5 s)."""
     return EpisodeArrays(
@@ -72,6 +73,7 @@ def _new_arrays(var_index, ray_pixels, depth_lut, ends_on_no_ammo, spec, edges, 
         reward_rows, circles, bump_thresholds, explorer, rng, w, layout, q, ties, returns,
         counters, lr, step_flags, end_flags, choose_flags, n_actions, feats, cursor, prev,
         events, rewards, tally,
+        arb, picks, prio_index, prio_at,
     )  # fmt: skip
 
 

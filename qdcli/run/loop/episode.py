@@ -15,6 +15,7 @@ from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.modules import Module, StepEvents, explorer_module, features_of, step_events
 from qdcli.config import MapConfig
+from qdcli.observation import variables_of
 from qdcli.run.loop.compiled_steps import CompiledSteps, engine_step
 from qdcli.run.loop.trace import TraceRow, default_trace_path, write_trace
 from qdcli.step_events import EVENT_NAMES, ITEM_EVENTS
@@ -115,7 +116,9 @@ def _play_compiled(session, agent, compiled, obs, epsilon, rng):
     """(steps, tally, end reason) of a frozen episode in compiled steps (train_step.py)."""
     if obs.done:
         return 0, EpisodeTally(), obs.end_reason
-    a = agent.act_packed(compiled.encoder.encode(obs), epsilon, rng=rng)
+    a = agent.act_packed(
+        compiled.encoder.encode(obs), epsilon, rng=rng, variables=variables_of(obs)
+    )
     compiled.start(obs, a)
     step_state, arrays, steps = session.step_state, compiled.arrays, 0
     while True:
@@ -143,7 +146,7 @@ def _play_traced(session, modules, agent, encoder, obs, seed, epsilon, rng, reco
     actions = session.game_cfg.actions
     steps = 0
     while not obs.done:
-        a = agent.act_packed(encoder.encode(obs), epsilon, rng=rng)
+        a = agent.act_packed(encoder.encode(obs), epsilon, rng=rng, variables=variables_of(obs))
         obs2 = session.step(a)
         ev = step_events(obs, obs2)
         for m in modules:

@@ -23,6 +23,7 @@ from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.modules import Module, build_modules, features_of
 from qdcli.errors import EngineCrash, QdError
+from qdcli.observation import variables_of
 from qdcli.run.folder.checkpoint import (
     Checkpoint,
     checkpoint_path,
@@ -71,6 +72,8 @@ class _SeedState:
     eval_index: int = 0  # evaluations done in the current phase
     agent: dict | None = None  # ModularAgent.state_dict() of the current phase
     finished: dict[str, np.ndarray] = field(default_factory=dict)  # module -> weights
+    # module -> arbitration weights (w_learning, arbi_q) of the last phase that learned any
+    arbitration: dict[str, np.ndarray] = field(default_factory=dict)
     episode_rows: list[dict] = field(default_factory=list)
     eval_rows: list[dict] = field(default_factory=list)
     done: bool = False
@@ -220,6 +223,8 @@ class _Seed:
             self._train_phase(phase, modules, agent, st)
             for name in phase.modules:
                 st.finished[name] = agent.weights[name]  # already a copy
+            if agent.arbitration_rows:
+                st.arbitration = agent.arbitration_weights  # copies
             st.phase_index += 1
             st.phase_step = 0
             st.eval_index = 0
@@ -294,7 +299,7 @@ class _Seed:
         step_start = st.phase_step
         alpha0 = schedules.value(phase.alpha, st.phase_step)
         eps0 = schedules.value(phase.epsilon, st.phase_step)
-        a = agent.begin_episode(features_of(modules, obs), eps0)
+        a = agent.begin_episode(features_of(modules, obs), eps0, variables=variables_of(obs))
         steps.start(obs, a)
         # The per-step loop: local names, one compiled call a step, and one look up from
         # the engine at the steps where something else is due (right after the engine's
@@ -428,8 +433,9 @@ class _Seed:
                 frozen_from.setdefault(name, p.init_weights)
         joint = any(len(p.modules) > 1 for p in self.task.phases)
         write_final_weights(
-            self.dir / "weights.npz", self.cfg, st.finished, bias, frozen_from, joint_run=joint
-        )
+            self.dir / "weights.npz", self.cfg, st.finished, bias, frozen_from, joint_run=joint,
+            arbitration=st.arbitration,
+        )  # fmt: skip
 
     def _report(
         self,
