@@ -8,11 +8,12 @@ import pytest
 from test_encoder import random_rays
 from thesis_names import MODULE_NAMES
 
+from qdcli.agent.arbitrators import ARBITRATORS
 from qdcli.agent.compiled_step import END, TALLY, learn_step, start_episode, step_fields
 from qdcli.agent.encoder import FeatureEncoder
 from qdcli.agent.modular_agent import ModularAgent
 from qdcli.agent.modules import build_modules, explorer_module, features_of, step_events
-from qdcli.config import load_config
+from qdcli.config import Priority, load_config
 from qdcli.observation import Kind, Observation, VisibleObjects, variables_of
 from qdcli.run.loop.compiled_steps import new_episode_arrays
 from qdcli.run.loop.episode import EpisodeTally
@@ -56,15 +57,28 @@ def episode(rng, n_steps, ending):
         )  # fmt: skip
 
 
-@pytest.mark.parametrize("arbitrator", ["q_decomposition", "modular_q", "top_q", "monolithic"])
-def test_compiled_step_is_the_python_step(arbitrator):
+# agent.priorities on the random walk's variables: health 80 -> up and down, shells 20 +-.
+PRIORITIES = (
+    Priority("health", "health", ((0.0, 3.0), (50.0, 1.0), (100.0, 1.0))),
+    Priority("ammo", "shells", ((0.0, 2.0), (10.0, 0.5))),
+)
+
+
+PRIORITIZED = ("q_decomposition", "top_q", "monolithic", "w_learning", "arbi_q")
+
+
+@pytest.mark.parametrize(
+    ("arbitrator", "priorities"),
+    [*((a, ()) for a in ARBITRATORS), *((a, PRIORITIES) for a in PRIORITIZED)],
+)
+def test_compiled_step_is_the_python_step(arbitrator, priorities):
     sides = []
     for _ in range(2):
         modules = build_modules(THESIS.modules, MODULE_NAMES, THESIS.game.fov, True)
         agent = ModularAgent(
             MODULE_NAMES, [m.n_features for m in modules], 6, gamma=0.9,
             bias_index=[m.layout.bias_index for m in modules], rng=np.random.default_rng(7),
-            arbitrator=arbitrator,
+            arbitrator=arbitrator, priorities=priorities,
         )  # fmt: skip
         sides.append((modules, agent))
     (py_modules, py_agent), (c_modules, c_agent) = sides
@@ -75,8 +89,9 @@ def test_compiled_step_is_the_python_step(arbitrator):
         first = observations[0]
         for m in (*py_modules, *c_modules):
             m.reset(first)
-        a = py_agent.begin_episode(features_of(py_modules, first), 0.2)
-        assert c_agent.begin_episode(features_of(c_modules, first), 0.2) == a
+        v = variables_of(first)
+        a = py_agent.begin_episode(features_of(py_modules, first), 0.2, variables=v)
+        assert c_agent.begin_episode(features_of(c_modules, first), 0.2, variables=v) == a
         fields = step_fields(c_agent, c_modules, encoder, learn=True)
         fields.update(
             var_index=np.arange(8), ray_pixels=np.zeros(0, np.int64), depth_lut=DEPTH_LUT,
@@ -102,7 +117,8 @@ def test_compiled_step_is_the_python_step(arbitrator):
                 py_agent.end_episode(rewards, alpha=alpha)
                 assert answer == END
             else:
-                a = py_agent.step(rewards, features_of(py_modules, obs), alpha=alpha, epsilon=eps)
+                a = py_agent.step(rewards, features_of(py_modules, obs), alpha=alpha, epsilon=eps,
+                                  variables=variables_of(obs))  # fmt: skip
                 assert answer == a
             prev = obs
         assert dict(zip(TALLY, fields["tally"].tolist(), strict=True)) == {
@@ -115,3 +131,11 @@ def test_compiled_step_is_the_python_step(arbitrator):
     for name in MODULE_NAMES:
         assert np.array_equal(c_agent.weights[name], py_agent.weights[name])
     assert c_agent._rng.bit_generator.state == py_agent._rng.bit_generator.state
+    extra = c_agent.arbitration_weights
+    assert extra.keys() == py_agent.arbitration_weights.keys()
+    for name, x in extra.items():
+        assert np.array_equal(x, py_agent.arbitration_weights[name])
+    assert c_agent.state_dict().get("module") == py_agent.state_dict().get("module")
+    if arbitrator in ("w_learning", "arbi_q"):  # the rule was at work, not just its init
+        start = 0.0 if arbitrator == "w_learning" else 1.0
+        assert all(np.any(x != start) for x in extra.values())

@@ -273,6 +273,8 @@ class ModularAgent:
     def arbitration_weights(self) -> dict[str, np.ndarray]:
         """Copies of the arbitration weights (arbitrators.py: w_learning's W row u_j,
         arbi_q's arbiter block), name -> float64 (rows, n_features_j); {} for the others."""
+        if not self._extra:
+            return {}
         return {name: x.copy() for name, x in zip(self._names, self._extra, strict=True)}
 
     def set_arbitration_weights(self, name: str, weights: np.ndarray) -> None:
