@@ -23,6 +23,7 @@ from qdcli.config import (
     DistanceGrid,
     IgnoreRule,
     ObjectGrid,
+    Priority,
     Schedule,
     config_from_dict,
     config_to_dict,
@@ -227,7 +228,7 @@ def _set(data: dict, dotted: str, value: object) -> None:
     parts = re.findall(r"[^.\[\]]+|\[\d+\]", dotted)
     node = data
     for part in parts[:-1]:
-        node = node[int(part[1:-1])] if part.startswith("[") else node[part]
+        node = node[int(part[1:-1])] if part.startswith("[") else node.setdefault(part, {})
     last = parts[-1]
     key = int(last[1:-1]) if last.startswith("[") else last
     if value is _DELETE:
@@ -244,6 +245,8 @@ def _variant(tmp_path: Path, dotted: str, value: object) -> Path:
     return path
 
 
+_PRIO = {"variable": "health", "at": [[0, 3.0], [50, 1.0], [100, 1.0]]}
+
 BAD_VALUES = [
     # (dotted key changed, new value, key named in the error, part of the problem)
     ("methods.train.steps", -5, "methods.train.steps", "must be >= 0, got -5"),
@@ -256,6 +259,65 @@ BAD_VALUES = [
     ("agent.gamma", "high", "agent.gamma", "must be a number, got 'high'"),
     ("agent.init_weight", True, "agent.init_weight", "must be a number, got true"),
     ("agent.init_weight", float("inf"), "agent.init_weight", "finite"),
+    # agent.priorities (agent/arbitrators.py): module name -> {variable, at}
+    ("agent.priorities", 3, "agent.priorities", "must be a table, got 3"),
+    (
+        "agent.priorities.helth",
+        _PRIO,
+        "agent.priorities.helth",
+        "unknown module 'helth' (known: ammo, health, armor, shooting, exploration); "
+        "did you mean 'health'?",
+    ),
+    (
+        "agent.priorities.health",
+        {**_PRIO, "variable": "hp"},
+        "agent.priorities.health.variable",
+        "unknown game variable 'hp' (known: health, armor, shells",
+    ),
+    ("agent.priorities.health", {"variable": "health"}, "agent.priorities.health.at", "missing"),
+    (
+        "agent.priorities.health",
+        {**_PRIO, "at": []},
+        "agent.priorities.health.at",
+        "non-empty array of [value, factor] pairs",
+    ),
+    (
+        "agent.priorities.health",
+        {**_PRIO, "at": [[0, 3.0], [50, 1.0], [50, 2.0]]},
+        "agent.priorities.health.at[2]",
+        "breakpoint values must increase: 50 after 50",
+    ),
+    (
+        "agent.priorities.health",
+        {**_PRIO, "at": [[50, 1.0], [10, 2.0]]},
+        "agent.priorities.health.at[1]",
+        "must increase: 10 after 50",
+    ),
+    (
+        "agent.priorities.health",
+        {**_PRIO, "at": [[0, -1.0]]},
+        "agent.priorities.health.at[0].factor",
+        "must be >= 0, got -1",
+    ),
+    (
+        "agent.priorities.health",
+        {**_PRIO, "at": [[0, 1.0, 2.0]]},
+        "agent.priorities.health.at[0]",
+        "must be a [value, factor] pair",
+    ),
+    (
+        "agent.priorities.health",
+        {**_PRIO, "at": [["low", 1.0]]},
+        "agent.priorities.health.at[0].value",
+        "must be a number, got 'low'",
+    ),
+    (
+        "agent.priorities.health",
+        {**_PRIO, "weight": 2},
+        "agent.priorities.health.weight",
+        "unknown key",
+    ),
+    ("agent.priorities.Health", _PRIO, "agent.priorities.Health", "not a name"),
     ("game.actions", ["ATTACK", "FLY"], "game.actions[1]", "unknown action 'FLY'"),
     ("game.actions", ["ATTACK", "ATTACK"], "game.actions[1]", "listed twice"),
     ("game.actions", [], "game.actions", "must not be empty"),
@@ -491,6 +553,20 @@ def test_dump_load_round_trip(tmp_path, path):
     assert again.source == str(out)  # where it came from is not part of equality
     assert config_to_dict(again) == config_to_dict(cfg)
     assert tomllib.loads(out.read_text())["meta"]["git_commit"] == "abc123"
+
+
+def test_priorities_are_read_written_and_absent_by_default(tmp_path, thesis):
+    assert thesis.agent.priorities == ()
+    assert "priorities" not in config_to_dict(thesis)["agent"]  # run.toml as before
+    cfg = override(thesis, {"agent.priorities.health": _PRIO})
+    assert cfg.agent.priorities == (
+        Priority("health", "health", ((0.0, 3.0), (50.0, 1.0), (100.0, 1.0))),
+    )
+    out = tmp_path / "run.toml"
+    out.write_text(dump_config(cfg, meta={}))
+    assert load_config(out) == cfg
+    one = override(thesis, {"agent.priorities.ammo": {"variable": "shells", "at": [[5, 2]]}})
+    assert one.agent.priorities[0].at == ((5.0, 2.0),)  # one breakpoint: a constant factor
 
 
 def test_config_to_dict_is_plain_data(thesis):
