@@ -482,11 +482,6 @@ class ModularAgent:
         """`act` with s already packed (kernels.pack's format, e.g. FeatureEncoder.encode)."""
         return self._choose(features, epsilon, self._rng if rng is None else rng, variables)
 
-    @property
-    def uses_variables(self) -> bool:
-        """Whether the verbs need `variables=` (the agent has priorities)."""
-        return bool(self._choose_flags & kernels.PRIORITY)
-
     def episode_obey_rates(self) -> dict[str, float]:
         """Per module: the fraction of this episode's action choices (begin_episode and
         step, exploratory ones included) at which the module had signal and the chosen
