@@ -58,6 +58,7 @@ from qdcli.config.schema import (  # noqa: F401
     MethodConfig,
     ModuleConfig,
     ObjectGrid,
+    Priority,
     RewardConfig,
     Schedule,
     ScoreRule,
