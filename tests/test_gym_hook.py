@@ -10,8 +10,11 @@ import sys
 import sysconfig
 from pathlib import Path
 
+from qdcli.envs import MAP_NAMES
+
 REPO = Path(__file__).resolve().parents[1]
 PTH = REPO / "qdcli-gymnasium.pth"
+N_IDS = 2 * len(MAP_NAMES)  # a plain and a multi-objective env per shipped map
 
 # What each case prints at its end: the qd/ ids registered, our finders on sys.meta_path,
 # and whether any env module or the engine was imported.
@@ -61,25 +64,26 @@ print(sorted(i for i in gymnasium.registry if i.startswith("qd/"))
       type(gymnasium.__loader__).__name__, type(gymnasium.__spec__.loader).__name__)
 """
     )
-    assert lines == ["1 GymnasiumFinder", "True SourceFileLoader SourceFileLoader", "14 0 False"]
+    ids = f"{N_IDS} 0 False"
+    assert lines == ["1 GymnasiumFinder", "True SourceFileLoader SourceFileLoader", ids]
 
 
 def test_gymnasium_imported_before_the_hook_installs_registers_at_once():
     lines = _fresh_python("import gymnasium, qdcli.gym_hook as h\nh.install()")
-    assert lines == ["14 0 False"]
+    assert lines == [f"{N_IDS} 0 False"]
 
 
 def test_importing_qdcli_envs_first_fires_the_hook_inside_its_own_import():
     # qdcli.envs imports gymnasium before it defines register_envs(): the hook must leave
     # the registering to it, not fail on the half-imported module.
     lines = _fresh_python("import qdcli.gym_hook as h\nh.install()\nimport qdcli.envs")
-    assert lines == ["14 0 False"]
+    assert lines == [f"{N_IDS} 0 False"]
 
 
 def test_the_opt_out_variable_leaves_gymnasium_alone():
     code = "import qdcli.gym_hook as h\nh.install()\nimport gymnasium"
     assert _fresh_python(code, QD_NO_GYM_REGISTER="1") == ["0 0 False"]
-    assert _fresh_python(code, QD_NO_GYM_REGISTER="0") == ["14 0 False"]
+    assert _fresh_python(code, QD_NO_GYM_REGISTER="0") == [f"{N_IDS} 0 False"]
 
 
 def test_a_broken_qd_warns_and_gymnasium_still_imports():
@@ -113,7 +117,7 @@ def test_the_pth_line_installs_the_hook_and_leaves_no_qdcli_imported():
         "print(sorted(m for m in sys.modules if m.startswith('qdcli')))\n"
         "import gymnasium"
     )
-    assert lines == ["[]", "14 0 False"]
+    assert lines == ["[]", f"{N_IDS} 0 False"]
 
 
 def test_the_pth_line_is_silent_without_qdcli():
