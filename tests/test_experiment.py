@@ -210,7 +210,8 @@ def test_a_row_of_some_modules_narrows_its_config_over_a_shared_pretraining(tmp_
         'modules = ["shooting", "health"]\n'
         '[[experiment.runs]]\nname = "two_only"\nmethod = "evaluate"\nweights = "pre"\n'
         'modules = ["health", "shooting"]\n'
-        '[[experiment.runs]]\nname = "all"\nmethod = "finetune"\nfrom = "pre"\n',
+        '[[experiment.runs]]\nname = "all"\nmethod = "finetune"\nfrom = "pre"\n'
+        '[agent.priorities.ammo]\nvariable = "shells"\nat = [[0, 2.0], [20, 1.0]]\n',
     )
     runs = {r.name: r for r in plan_grid(path, tmp_path).runs}
     # the config's module order, whatever the row's
@@ -219,6 +220,9 @@ def test_a_row_of_some_modules_narrows_its_config_over_a_shared_pretraining(tmp_
     assert set(runs["two"].config.pretrain_maps) == {"health", "shooting"}
     assert runs["all"].config.module_names == runs["pre"].config.module_names
     assert len(runs["pre"].config.module_names) == 5
+    # a priority of a module the row does not have goes with it
+    assert runs["two"].config.agent.priorities == ()
+    assert [p.module for p in runs["all"].config.agent.priorities] == ["ammo"]
 
 
 def test_a_config_without_a_grid_is_refused(tmp_path):

@@ -139,14 +139,17 @@ def _with_settings(cfg: Config, spec: ExperimentRun) -> Config:
 
 
 def only_modules(cfg: Config, names: tuple[str, ...]) -> Config:
-    """`cfg` with only the modules `names` (and their pretraining maps): a grid row whose
-    agent is some of the config's modules, over a pretraining shared with other rows."""
+    """`cfg` with only the modules `names` (their pretraining maps and priorities): a grid
+    row whose agent is some of the config's modules, over a pretraining shared with other
+    rows."""
     if set(names) == set(cfg.modules):
         return cfg
+    priorities = tuple(p for p in cfg.agent.priorities if p.module in names)
     return replace(
         cfg,
         modules={n: m for n, m in cfg.modules.items() if n in names},
         pretrain_maps={n: m for n, m in cfg.pretrain_maps.items() if n in names},
+        agent=replace(cfg.agent, priorities=priorities),
     )
 
 
