@@ -33,6 +33,7 @@ def test_config_by_name_is_the_shipped_file():
     assert config_names() == (
         "ablations",
         "arbitrators",
+        "beyond",
         "epsilon_study",
         "medium",
         "projectile",
@@ -45,8 +46,8 @@ def test_config_by_name_is_the_shipped_file():
     assert code == 2
     assert out.strip() == (
         "qd: error: 'quik': no such config file or shipped config "
-        "(shipped: ablations, arbitrators, epsilon_study, medium, projectile, quick, thesis; "
-        "or give a path to a .toml file)"
+        "(shipped: ablations, arbitrators, beyond, epsilon_study, medium, projectile, quick, "
+        "thesis; or give a path to a .toml file)"
     )
 
 
@@ -57,6 +58,7 @@ def test_init_copies_configs_and_maps_whose_configs_play_the_copies(tmp_path):
     assert sorted(p.name for p in (mine / "experiments").iterdir()) == [
         "ablations.toml",
         "arbitrators.toml",
+        "beyond.toml",
         "epsilon_study.toml",
         "medium.toml",
         "projectile.toml",
@@ -68,7 +70,7 @@ def test_init_copies_configs_and_maps_whose_configs_play_the_copies(tmp_path):
     assert (mine / "maps" / "validation.wad").read_bytes() == (
         maps_dir() / "validation.wad"
     ).read_bytes()
-    assert "wrote 7 configs" in out and "qd maps build --src" in out
+    assert f"wrote {len(config_names())} configs" in out and "qd maps build --src" in out
     cfg = load_config(mine / "experiments" / "quick.toml")  # base = thesis.toml, copied too
     assert {m.wad for m in cfg.maps.values()} == {
         str((mine / "maps" / f"{name}.wad").resolve()) for name in cfg.maps
@@ -85,8 +87,9 @@ def test_init_never_overwrites(tmp_path):
     code, out = qd("init", tmp_path)
     assert code == 2 and len(out.strip().splitlines()) == 1
     first = tmp_path / "experiments" / "ablations.toml"
-    assert (
-        out == f"qd: error: {first} already exists (and 22 more); qd init never overwrites a file\n"
+    more = len(config_names()) + 2 * len(list((REPO / "maps").glob("*.toml"))) - 1  # sources, WADs
+    assert out == (
+        f"qd: error: {first} already exists (and {more} more); qd init never overwrites a file\n"
     )
     assert edited.read_text() == "# mine\n"
 
@@ -99,7 +102,7 @@ def test_a_config_naming_a_shipped_base(tmp_path):
     own.write_text('base = "quik"\n')
     with pytest.raises(
         Exception,
-        match=r"base: no shipped config .quik. \(shipped: ablations, arbitrators, epsilon_study",
+        match=r"base: no shipped config .quik. \(shipped: ablations, arbitrators, beyond, epsilon",
     ):
         load_config(own)
 

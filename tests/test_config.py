@@ -444,7 +444,7 @@ def test_missing_file(tmp_path):
     with pytest.raises(
         QdError,
         match=r"nope\.toml: no such config file \(shipped, by name: ablations, arbitrators, "
-        r"epsilon_study, medium, projectile, quick, thesis\)$",
+        r"beyond, epsilon_study, medium, projectile, quick, thesis\)$",
     ):
         load_config(tmp_path / "nope.toml")
 

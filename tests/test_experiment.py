@@ -408,6 +408,4 @@ def test_a_tiny_epsilon_study_draws_figure_17_and_freezes_the_other_modules(tmp_
     cols = ["score", "kills", "steps", "end_reason"]
     assert ev[ev["eval_index"] == 0][cols].iloc[0].tolist() == po[cols].iloc[0].tolist()
     summary = pd.read_csv(root / "summary.csv")
-    assert "finetune_modules (epsilon.start=0.2, epsilon.end=0.2, evaluation.every=50000)" in set(
-        summary["label"]
-    )
+    assert "shooting_eps0.20" in set(summary["label"])  # the row's own name

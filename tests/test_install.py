@@ -104,8 +104,8 @@ def test_the_wheel_runs_from_an_empty_folder(installed, tmp_path):
     assert bad.returncode == 2
     assert bad.stderr.strip() == (
         "qd: error: 'thesis2': no such config file or shipped config "
-        "(shipped: ablations, arbitrators, epsilon_study, medium, projectile, quick, thesis; "
-        "or give a path to a .toml file)"
+        "(shipped: ablations, arbitrators, beyond, epsilon_study, medium, projectile, quick, "
+        "thesis; or give a path to a .toml file)"
     )
     assert list(tmp_path.iterdir()) == []  # nothing written where it ran
 

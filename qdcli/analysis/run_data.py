@@ -45,11 +45,13 @@ def _setting_text(value: object) -> str:
 
 
 def run_label(run: Run) -> str:
-    """How figures and tables name a run: its name, or for a grid run with `set` changes
-    its method and what it changes, e.g. "finetune (evaluation.epsilon=0.05)" (a key
-    of the run's own method drops the `methods.<method>.` prefix)."""
+    """How figures and tables name a run: its name; for a run named after its method
+    with `set` changes, the method and what it changes, e.g. "finetune
+    (evaluation.epsilon=0.05)" (a key of the run's own method drops the
+    `methods.<method>.` prefix). A grid's rows have names of their own (beyond.toml's
+    `w_learning`), which say it in fewer words than their settings."""
     settings = run.meta.get("set") or {}
-    if not settings:
+    if not settings or run.name != run.method:
         return run.name
     own = f"methods.{run.method}."
     changes = ", ".join(f"{k.removeprefix(own)}={_setting_text(v)}" for k, v in settings.items())

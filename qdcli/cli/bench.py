@@ -28,6 +28,22 @@ def bench(
             help="Also measure scaling: aggregate training steps/s of 1,2,... pinned workers.",
         ),
     ] = None,
+    modules: Annotated[
+        str | None,
+        typer.Option(
+            "--modules",
+            help="The agent's modules, comma-separated (default: every module of the config).",
+        ),
+    ] = None,
+    sets: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            metavar="KEY=VALUE",
+            help="Change one config value, as `qd train --set` does. Repeatable.",
+            show_default=False,
+        ),
+    ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Measure engine vs. learning-loop speed, and scaling over pinned workers.
@@ -36,10 +52,22 @@ def bench(
     training loop on one pinned core; with --workers 1,2,... the training loop's
     aggregate steps/s and efficiency over that many pinned worker processes.
     """
-    from qdcli.config import load_config
-    from qdcli.run.bench.bench import measure_eval_offload, parse_workers, run_bench, run_scaling
+    from qdcli.config import load_config, override, parse_set
+    from qdcli.run.planning.grid import only_modules
 
     cfg = load_config(config)
+    if sets:
+        cfg = override(cfg, parse_set(sets), origin="--set")
+    if modules is not None:
+        names = tuple(n.strip() for n in modules.split(",") if n.strip())
+        unknown = [n for n in names if n not in cfg.modules]
+        if unknown or not names:
+            known = ", ".join(cfg.module_names)
+            raise QdError(f"--modules: unknown module {unknown[0]!r} (known: {known})"
+                          if unknown else "--modules: name at least one module")  # fmt: skip
+        cfg = only_modules(cfg, names)
+    from qdcli.run.bench.bench import measure_eval_offload, parse_workers, run_bench, run_scaling
+
     if map_name not in cfg.maps:
         raise QdError(f"--map: unknown map {map_name!r} (known: {', '.join(cfg.maps)})")
     if steps < 100:
