@@ -835,7 +835,7 @@ def test_a_health_priority_changes_the_action_at_low_health_on_the_engine(arbitr
     shooting action 1 (TURN_LEFT) at 2.5 (bias features: in every state; W values and
     the arbiter alike). Without priorities the agent always turns; with the health factor
     p(health) it attacks exactly while p(health) > 2.5, i.e. below 50.5 health."""
-    from qdcli.agent.encoder import FeatureEncoder
+    from qdcli.agent.modules import FeatureEncoder
     from qdcli.observation import HEALTH, variables_of
     from qdcli.run.loop.compiled_steps import CompiledSteps, engine_step
     from qdcli.world.session import GameSession

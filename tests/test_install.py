@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from qdcli.envs import MAP_NAMES
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -197,7 +199,7 @@ def test_the_wheel_installs_the_gymnasium_hook(venv_site, tmp_path):
     # import gymnasium registers the 14 ids, from the installed qdcli, imports no env
     registered = _venv_python(venv_site, tmp_path, _REGISTERED)
     assert registered.returncode == 0, registered.stderr
-    assert registered.stdout == "[] 14 False True\n"
+    assert registered.stdout == f"[] {2 * len(MAP_NAMES)} False True\n"  # two ids per map
 
     off = _venv_python(venv_site, tmp_path, _REGISTERED + _UNKNOWN_ID, QD_NO_GYM_REGISTER="1")
     assert off.returncode == 0, off.stderr
