@@ -191,3 +191,23 @@ def test_cli_summary_errors_are_one_line(tmp_path, cli):
     log_path(bad, 0, EVALS).write_bytes(b"\x00garbage, not parquet")
     assert "corrupt Parquet" in one_line(cli("summary", bad))
     assert "--format" in one_line(cli("summary", bad, "--format", "xml"))
+
+
+def test_against_gives_each_row_its_probability_of_beating_one_run(tmp_path, cli):
+    base = make_run(tmp_path, "thesis", "finetune_rotate", [100, 200, 300])
+    better = make_run(tmp_path, "memory", "finetune_rotate", [400, 500, 600])
+    worse = make_run(tmp_path, "arbi_q", "finetune_rotate", [0, 10, 20])
+    rows, pairs = summary.summarize([base, better, worse], n_boot=200)
+    table = summary.against(rows, pairs, "thesis")
+    assert table["label"].tolist() == ["thesis", "memory", "arbi_q"]
+    assert math.isnan(table["poi"][0])
+    assert table["poi"][1:].tolist() == [1.0, 0.0]  # both ways round the pairs' order
+    lo, hi = table.loc[2, ["poi_lo", "poi_hi"]]
+    assert 0.0 <= lo <= 0.0 <= hi < 0.6
+    res = cli("summary", base, better, worse, "--against", "thesis")
+    assert res.exit_code == 0, res.output
+    lines = res.output.splitlines()
+    assert lines[0] == "| run | method | seeds | final mean [95% CI] | P(> thesis) [95% CI] |"
+    assert lines[3].startswith("| memory | finetune_rotate | 3 | 500 [") and "| 1.00 [" in lines[3]
+    res = cli("summary", base, better, "--against", "thesys")
+    assert res.exit_code == 2 and "--against: no row 'thesys' (rows: thesis, memory)" in res.output

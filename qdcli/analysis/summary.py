@@ -284,6 +284,46 @@ def _ci_words(rows: pd.DataFrame) -> str:
     return ", ".join(words.get(m, m) for m in methods) or "-"
 
 
+def against(rows: pd.DataFrame, pairs: pd.DataFrame, baseline: str) -> pd.DataFrame:
+    """Each row evaluated where `baseline` (a row's label) is, beside it: its final
+    mean with CI and P(row > baseline) with its interval (from `pairs`; NaN for the
+    baseline itself). Columns: label, method, seeds, final_mean/lo/hi, poi/lo/hi."""
+    labels = [_label(r) for _, r in rows.iterrows()]
+    if baseline not in labels:
+        raise QdError(f"--against: no row {baseline!r} (rows: {', '.join(labels)})")
+    where = rows.iloc[labels.index(baseline)]["eval_map"]
+    out = []
+    for label, (_, r) in zip(labels, rows.iterrows(), strict=True):
+        if r["eval_map"] != where:
+            continue
+        poi = lo = hi = math.nan
+        for pr in pairs.itertuples():
+            if (pr.x, pr.y) == (label, baseline):
+                poi, lo, hi = pr.poi, pr.lo, pr.hi
+            elif (pr.x, pr.y) == (baseline, label):  # P(Y > X) = 1 - P(X > Y)
+                poi, lo, hi = 1.0 - pr.poi, 1.0 - pr.hi, 1.0 - pr.lo
+        out.append({
+            "label": label, "method": r["method"], "seeds": r["seeds"],
+            "final_mean": r["final_mean"], "final_lo": r["final_lo"], "final_hi": r["final_hi"],
+            "poi": poi, "poi_lo": lo, "poi_hi": hi,
+        })  # fmt: skip
+    return pd.DataFrame(out)
+
+
+def render_against(table: pd.DataFrame, baseline: str, *, fmt: str = "markdown") -> str:
+    """`against`'s table as Markdown (or CSV): run, method, seeds, final mean [95% CI],
+    P(> baseline) [95% CI]."""
+    if fmt == "csv":
+        return table.to_csv(index=False)
+    header = ["run", "method", "seeds", "final mean [95% CI]", f"P(> {baseline}) [95% CI]"]
+    cells = [
+        [r.label, r.method, str(r.seeds), _ci(r.final_mean, r.final_lo, r.final_hi, compact=True),
+         "-" if math.isnan(r.poi) else _ci(r.poi, r.poi_lo, r.poi_hi, 2)]
+        for r in table.itertuples()
+    ]  # fmt: skip
+    return _markdown(header, cells)
+
+
 def render_csv(rows: pd.DataFrame, pairs: pd.DataFrame) -> str:
     """Machine-readable: the rows table, then (if any) a blank line and the pairs table."""
     text = rows.to_csv(index=False)

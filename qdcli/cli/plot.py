@@ -103,6 +103,14 @@ def summary(
         ),
     ] = "t",
     seed: Annotated[int, typer.Option("--seed", help="Random state of the bootstrap.")] = 0,
+    versus: Annotated[
+        str | None,
+        typer.Option(
+            "--against",
+            help="Only each run's final mean and its P(> this run), e.g. --against thesis "
+            "(markdown or csv; a run's name as the tables label it).",
+        ),
+    ] = None,
 ) -> None:
     """Final evaluation per run (mean, IQM, CIs), and P(improvement) between runs.
 
@@ -113,6 +121,11 @@ def summary(
     if fmt not in sm.FORMATS:
         raise QdError(f"--format: expected one of {', '.join(sm.FORMATS)}, got {fmt!r}")
     rows, pairs = sm.summarize(runs or [], ci=ci, seed=seed)
+    if versus is not None:
+        table = sm.against(rows, pairs, versus)
+        typer.echo(sm.render_against(table, versus, fmt="csv" if fmt == "csv" else "markdown"),
+                   nl=False)  # fmt: skip
+        return
     if fmt == "csv":
         typer.echo(sm.render_csv(rows, pairs), nl=False)
     elif fmt == "markdown":
