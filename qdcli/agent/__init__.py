@@ -1,1 +1,1 @@
-"""The learner: binary features, the five modules, the Q-decomposition agent, weights."""
+"""The learner: binary features, the modules, the agent and its arbitrators, weights."""

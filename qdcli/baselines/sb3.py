@@ -10,7 +10,7 @@ the end, `evaluation.episodes` episodes on `evaluation.map` with the same engine
 (episode_seed(seed, "eval", i)), greedy (deterministic=True) except for the config's
 evaluation ε. Training episodes use qd's training engine seeds (episode_seed(seed,
 "train", k)). Each episode's row has the episodes.parquet schema: the score by the map's
-rule, the five module rewards, pickups, kills and shots; `epsilon` is DQN's exploration
+rule, the module rewards, pickups, kills and shots; `epsilon` is DQN's exploration
 rate at the episode's start (NaN for PPO), `alpha` the learning rate, obey rates NaN (no
 modules choose). An episode cut by the budget is logged with end_reason "budget".
 

@@ -103,13 +103,13 @@ def pretrain(
 
 @shared_options(*TRAINING)
 def train(*, opts: Options) -> None:
-    """Train the five-module agent from scratch on deathmatch_practice."""
+    """Train the config's modules together from scratch on deathmatch_practice."""
     _train("train", opts)
 
 
 @shared_options(*TRAINING)
 def rotate(*, opts: Options) -> None:
-    """Train the five-module agent with task rotation (10 episodes per map, cycling)."""
+    """Train the config's modules with task rotation (10 episodes per map, cycling)."""
     _train("rotate", opts)
 
 

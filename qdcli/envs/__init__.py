@@ -1,7 +1,7 @@
 """Gymnasium environments of the shipped maps: `import qdcli.envs` registers them.
 
 `qd/<Map>-v0` (doom_env.DoomEnv: scalar reward) and `qd/<Map>-mo-v0` (mo.MODoomEnv: the
-five module rewards as a vector), one of each per map, e.g. `qd/Validation-v0`.
+module rewards as a vector), one of each per map, e.g. `qd/Validation-v0`.
 Gymnasium 1.x has no plugin entry points any more; in an environment where qd is installed,
 qdcli-gymnasium.pth's hook (qdcli/gym_hook.py) imports this package right after any
 `import gymnasium`, so `gymnasium.make("qd/Validation-v0")` needs no import of ours (off

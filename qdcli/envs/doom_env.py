@@ -1,21 +1,21 @@
 """One of our maps as a Gymnasium environment (`qd/<Map>-v0`), for other libraries' agents.
 
 The same world and the same reward as `qd train`: the game session (world/session.py)
-plays the map, and the five modules of the config (agent/modules.py) turn each step
+plays the map, and the modules of the config (agent/modules.py) turn each step
 into features and rewards, exactly as the runner does.
 
 - action: Discrete(len(game.actions)), one button per step held for `game.frameskip`
   tics, in the config's order (thesis: ATTACK, TURN_LEFT, TURN_RIGHT, MOVE_RIGHT,
   MOVE_LEFT, MOVE_FORWARD).
-- observation, obs_type="features" (default): MultiBinary(n), the five modules' binary
+- observation, obs_type="features" (default): MultiBinary(n), the modules' binary
   features (thesis 5.1) concatenated in the config's module order (n = 330 with the thesis
   config: 72 + 72 + 72 + 60 + 54; 335 with bias=True); `feature_slices` and
   info["module_features"] split it per module.
   obs_type="rgb": the screen, Box(0, 255, (H, W, 3), uint8) (120 x 160 x 3 at the
   config's RES_160X120). The terminal observation has no state: no features (but the
   bias ones) and a black screen.
-- reward: the sum of the five module rewards (Table 1); info["reward_vector"] holds the
-  five, float64, in the config's module order.
+- reward: the sum of the module rewards (Table 1); info["reward_vector"] holds them,
+  float64, in the config's module order.
 - terminated: the map ended by its own rule (death, all items, all enemies, no ammo);
   truncated: its timeout (`maps.<map>.timeout` tics). info["end_reason"] says which.
 - reset(seed=s): episode k after it (k = 0, 1, ... until the next seeded reset) is

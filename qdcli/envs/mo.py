@@ -1,4 +1,4 @@
-"""The multi-objective variant (`qd/<Map>-mo-v0`): the five module rewards as the reward.
+"""The multi-objective variant (`qd/<Map>-mo-v0`): the module rewards as the reward.
 
 MO-Gymnasium's contract is a plain Gymnasium env whose reward is a vector and which
 declares `reward_space`; nothing here imports mo_gymnasium, so the env works with

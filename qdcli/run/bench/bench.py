@@ -1,7 +1,7 @@
 """`qd bench`: what the learning loop costs on top of the engine, measured side by side.
 
 (a) a bare engine loop: random actions, frameskip, the same buffers and pinning;
-(b) the game session plus all five modules' rewards and features in the compiled step
+(b) the game session plus all the config's modules' rewards and features in the compiled step
     (a frozen agent acting at random);
 (s) where a training step's time goes: the training loop's per-step calls (the engine's
     step and state, reading the state into arrays, the compiled step), each timed apart
@@ -76,7 +76,7 @@ def bench_engine(cfg: Config, map_name: str, steps: int, core: int) -> float:
 
 def bench_session(cfg: Config, map_name: str, steps: int, core: int) -> tuple[float, float]:
     """(steps/s, median µs per step of the compiled step) of the game session with all
-    five modules' rewards and features, acting at random (a frozen agent with ε = 1)."""
+    the config's modules' rewards and features, acting at random (a frozen agent with ε = 1)."""
     modules = build_modules(cfg.modules, cfg.module_names, cfg.game.fov, False)
     agent = build_agent(cfg, modules, np.random.default_rng(0))
     rng = np.random.default_rng(0)
@@ -111,7 +111,7 @@ STAGES = ("engine", "read", "step")
 
 
 def bench_stages(cfg: Config, map_name: str, steps: int, core: int) -> dict[str, float]:
-    """Median µs per step of each stage of a training step (STAGES), on all five
+    """Median µs per step of each stage of a training step (STAGES), on all the config's
     modules with the training phase's learning and exploration rates at step 0."""
     from qdcli.run.planning.plan import method_phases
 

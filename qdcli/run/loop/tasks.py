@@ -3,7 +3,7 @@
 A seed task is a sequence of phases. `qd train`, `rotate` and `finetune` have one
 phase; `qd pretrain --module all` has one phase per module (each a single-module agent
 on its own map), run back to back in the same seed so that seed k's pretrained weights
-for all five modules land in one `seed=<k>/weights.npz` for `finetune --from`.
+for every module land in one `seed=<k>/weights.npz` for `finetune --from`.
 Tasks are plain frozen data (picklable), so any backend can ship them to a worker.
 """
 
