@@ -671,6 +671,10 @@ def test_a_weights_file_carries_the_arbitration_and_its_player_acts_by_it(tmp_pa
         np.testing.assert_array_equal(other.weights["health"], trained.weights["health"])
         assert all(np.all(x == (1.0 if name == "arbi_q" else 0.0))
                    for x in other.arbitration_weights.values())  # fmt: skip
+    # `qd evaluate` of it with another arbitrator's config is one line, not another rule
+    with pytest.raises(QdError, match=rf"weights of a {arbitrator} agent.*agent.arbitrator"):
+        weights_file_agent(override(cfg, {"agent.arbitrator": "q_decomposition"}), path, 0)
+    assert weights_file_agent(cfg, path, 0)[1].arbitration_weights.keys() == set(MODULE_NAMES)
     # A file of modules from different agents (one phase's arbitration did not hold them
     # all: pretraining) has none, so a finetune from it starts the arbitration afresh.
     part = tmp_path / "part.npz"

@@ -89,7 +89,16 @@ def weights_file_agent(cfg: Config, weights: Path, seed: int) -> tuple[list[Modu
     """The combined agent of a weights file, converted exactly as `finetune` converts it
     (each module's bias column dropped when the finetune method has no bias), so the
     "pretrained only" line is the finetune runs' starting point. Refuses a missing,
-    corrupt or incompatible file with one line."""
+    corrupt or incompatible file with one line, and a file of learned arbitration
+    (w_learning, arbi_q) with a config of another arbitrator: that agent would play
+    its modules by another rule than the one it learned."""
+    stored = load_weights(weights).arbitrator
+    if stored is not None and stored != cfg.agent.arbitrator:
+        raise QdError(
+            f"{weights}: weights of a {stored} agent, which acts by its learned arbitration; "
+            f"play them with agent.arbitrator = {stored!r} (e.g. --set agent.arbitrator="
+            f'"{stored}"), the config has {cfg.agent.arbitrator!r}'
+        )
     modules = weights_file_modules(cfg, weights, cfg.methods["finetune"].bias)
     return modules, frozen_agent(cfg, modules, weights, seed)
 
