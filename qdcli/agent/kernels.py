@@ -194,18 +194,26 @@ def _w_candidates(w, layout, feats, q, ties, arb, weighted):
 
 
 @jit
-def _arbiter_q(w, layout, feats, j):
-    """Q_arb(s, j) = Σ_i block_i[j] · x_i(s), summed in module order (0 if s has no
-    features)."""
+def _blocks_sum(w, layout, feats, row, k):
+    """Σ_i block_i[k] · x_i(s) over every module i, in module order, block i starting at
+    w[layout[row, i]] (0 if s has no features): row 0, the joint Q(s, k) of monolithic's
+    blocks; row 3, the arbiter's Q_arb(s, k)."""
     m = layout.shape[1]
     value = 0.0
     pos = m
     for i in range(m):
         n = feats[i]
         if n:
-            value += _block_sum(w, layout[3, i] + j * layout[1, i], feats, pos, n)
+            value += _block_sum(w, layout[row, i] + k * layout[1, i], feats, pos, n)
         pos += n
     return value
+
+
+@jit
+def _arbiter_q(w, layout, feats, j):
+    """Q_arb(s, j) = Σ_i block_i[j] · x_i(s), summed in module order (0 if s has no
+    features)."""
+    return _blocks_sum(w, layout, feats, 3, j)
 
 
 @jit
@@ -317,15 +325,10 @@ def record_and_learn(w, layout, s, action, s2, action2, q2, arb, picks, rewards,
                        rewards, gamma, alpha, normalize, terminal)  # fmt: skip
         picks[0] = picks[1]
     if flags & JOINT:
-        q_sa = 0.0
+        q_sa = _blocks_sum(w, layout, s, 0, action)
         total_n = 0
-        pos = m
         for j in range(m):
-            n = s[j]
-            if n:
-                q_sa += _block_sum(w, layout[0, j] + action * layout[1, j], s, pos, n)
-                total_n += n
-            pos += n
+            total_n += s[j]
         if total_n == 0:
             return
         target = 0.0

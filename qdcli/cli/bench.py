@@ -9,8 +9,11 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from qdcli.cli.options import set_option
 from qdcli.config import DEFAULT_CONFIG
 from qdcli.errors import QdError
+
+_BenchSets = set_option("Change one config value, as `qd train --set` does. Repeatable.")
 
 
 def bench(
@@ -35,15 +38,7 @@ def bench(
             help="The agent's modules, comma-separated (default: every module of the config).",
         ),
     ] = None,
-    sets: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--set",
-            metavar="KEY=VALUE",
-            help="Change one config value, as `qd train --set` does. Repeatable.",
-            show_default=False,
-        ),
-    ] = None,
+    sets: _BenchSets = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Measure engine vs. learning-loop speed, and scaling over pinned workers.

@@ -12,6 +12,7 @@ from rich.console import Console
 from rich.table import Table
 from rich.text import Text
 
+from qdcli.cli.options import set_option
 from qdcli.config import (
     DEFAULT_CONFIG,
     Config,
@@ -28,6 +29,10 @@ from qdcli.config import (
 )
 from qdcli.data import maps_dir
 from qdcli.errors import QdError
+
+_PreviewSets = set_option(
+    "Preview a change as a run would take it, e.g. --set agent.gamma=0.95. Repeatable."
+)
 
 config_app = typer.Typer(no_args_is_help=True, help="Inspect experiment configurations.")
 
@@ -237,16 +242,7 @@ def show(
     as_toml: Annotated[
         bool, typer.Option("--toml", help="Print the resolved config as TOML instead.")
     ] = False,
-    sets: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--set",
-            metavar="KEY=VALUE",
-            help="Preview a change as a run would take it, e.g. --set agent.gamma=0.95. "
-            "Repeatable.",
-            show_default=False,
-        ),
-    ] = None,
+    sets: _PreviewSets = None,
 ) -> None:
     """Print the resolved configuration (base files merged, every default filled in),
     every setting by its dotted `--set` key."""

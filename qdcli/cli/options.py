@@ -31,6 +31,15 @@ from qdcli.data import config_names
 from qdcli.errors import QdError
 
 
+def set_option(help_text: str) -> Any:
+    """The type of a command's repeatable `--set KEY=VALUE` (each command says in
+    `help_text` what it does with the change)."""
+    return Annotated[
+        list[str] | None,
+        typer.Option("--set", metavar="KEY=VALUE", help=help_text, show_default=False),
+    ]
+
+
 @dataclass(frozen=True)
 class _Declared:
     type: Any  # Annotated[..., typer.Option(...)]
@@ -144,16 +153,10 @@ OPTIONS: dict[str, _Declared] = {
         None,
     ),
     "sets": _Declared(
-        Annotated[
-            list[str] | None,
-            typer.Option(
-                "--set",
-                metavar="KEY=VALUE",
-                help="Change one config value, validated like the file; a dotted key and a "
-                "TOML value, e.g. --set agent.gamma=0.95. Repeatable.",
-                show_default=False,
-            ),
-        ],
+        set_option(
+            "Change one config value, validated like the file; a dotted key and a "
+            "TOML value, e.g. --set agent.gamma=0.95. Repeatable."
+        ),
         None,
     ),
     "dry_run": _Declared(
