@@ -9,7 +9,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from test_game import PROBE, probe_map
+from test_game import IMP_ROOM, PROBE, probe_map
 
 from qdcli.agent.modules import Module
 from qdcli.config import GridSplit, ModuleConfig, ObjectGrid, RewardConfig, load_config
@@ -70,24 +70,13 @@ def test_a_medikit_the_player_turned_away_from_is_remembered_where_it_is(tmp_pat
             assert m.features(obs).size == 0
 
 
-IMP_AHEAD = """
-purpose = "probe map: an imp that shoots from across the room"
-ends = "none"
-
-[player]
-health = 100
-shells = 0
-starts = [[-448, 0, 0]]
-
-[[rooms]]
-name = "room"
-rect = [-512, -256, 512, 256]
-wall = "STARTAN2"
-
-[[monsters]]
-kind = "imp"
-at = [[384, 0, 180]]
-"""
+# test_game's imp room with an imp that shoots, across the room, and a player without
+# shells (it stands still: ATTACK fires nothing)
+IMP_AHEAD = (
+    IMP_ROOM.replace('"passive_imp"', '"imp"')
+    .replace("[[-96, 0, 180]]", "[[384, 0, 180]]")
+    .replace("shells = 20", "shells = 0")
+)
 
 
 def test_the_approach_layer_holds_a_fireball_on_its_way_to_the_player(tmp_path):

@@ -325,28 +325,11 @@ def record_and_learn(w, layout, s, action, s2, action2, q2, arb, picks, rewards,
                        rewards, gamma, alpha, normalize, terminal)  # fmt: skip
         picks[0] = picks[1]
     if flags & JOINT:
-        q_sa = _blocks_sum(w, layout, s, 0, action)
-        total_n = 0
-        for j in range(m):
-            total_n += s[j]
-        if total_n == 0:
-            return
-        target = 0.0
-        for j in range(m):
-            target += rewards[j]
+        q_next = 0.0
         if not terminal:
-            q_next = 0.0
             for j in range(m):
                 q_next += q2[j, action2]
-            target += gamma * q_next
-        lr = alpha / total_n if normalize and total_n > 1 else alpha
-        d = lr * (target - q_sa)
-        pos = m
-        for j in range(m):
-            base = layout[0, j] + action * layout[1, j]
-            for k in range(pos, pos + s[j]):
-                w[base + s[k]] = w[base + s[k]] + d
-            pos += s[j]
+        _joint_sarsa(w, layout, s, 0, action, q_next, rewards, gamma, alpha, normalize, terminal)
         return
     pos = m
     for j in range(m):
@@ -391,6 +374,15 @@ def _learn_arbiter(w, layout, s, j, q_next, rewards, gamma, alpha, normalize, te
     """arbi_q's Sarsa(0) on Q_arb(s, j): target Σ_i r_i (+ γ q_next unless terminal), one
     step α (α / total active features of s with normalize) on every active feature of
     row j of every module's arbiter block. Nothing without features in s."""
+    _joint_sarsa(w, layout, s, 3, j, q_next, rewards, gamma, alpha, normalize, terminal)
+
+
+@jit
+def _joint_sarsa(w, layout, s, row, k, q_next, rewards, gamma, alpha, normalize, terminal):
+    """One Sarsa(0) step on Σ_i block_i[k] · x_i(s) (`_blocks_sum`: row 0, monolithic's
+    joint Q(s, k); row 3, the arbiter's Q_arb(s, k)) towards Σ_i r_i + γ q_next (the
+    rewards alone if terminal), with one step α (α / total active features of s with
+    normalize) on every active feature of every block. Nothing without features in s."""
     m = layout.shape[1]
     total_n = 0
     for i in range(m):
@@ -403,12 +395,12 @@ def _learn_arbiter(w, layout, s, j, q_next, rewards, gamma, alpha, normalize, te
     if not terminal:
         target += gamma * q_next
     lr = alpha / total_n if normalize and total_n > 1 else alpha
-    d = lr * (target - _arbiter_q(w, layout, s, j))
+    d = lr * (target - _blocks_sum(w, layout, s, row, k))
     pos = m
     for i in range(m):
-        base = layout[3, i] + j * layout[1, i]
-        for k in range(pos, pos + s[i]):
-            w[base + s[k]] = w[base + s[k]] + d
+        base = layout[row, i] + k * layout[1, i]
+        for x in range(pos, pos + s[i]):
+            w[base + s[x]] = w[base + s[x]] + d
         pos += s[i]
 
 
