@@ -211,3 +211,21 @@ def test_against_gives_each_row_its_probability_of_beating_one_run(tmp_path, cli
     assert lines[3].startswith("| memory | finetune_rotate | 3 | 500 [") and "| 1.00 [" in lines[3]
     res = cli("summary", base, better, "--against", "thesys")
     assert res.exit_code == 2 and "--against: no row 'thesys' (rows: thesis, memory)" in res.output
+
+
+def test_against_draws_each_row_with_its_interval_and_the_baseline_line(tmp_path, cli):
+    runs = [make_run(tmp_path, n, "finetune_rotate", f) for n, f in
+            (("thesis", [100, 200, 300]), ("memory", [400, 500, 600]))]  # fmt: skip
+    rows, pairs = summary.summarize(runs, n_boot=200)
+    drawn = summary.against_figure(summary.against(rows, pairs, "thesis"), "thesis", "validation")
+    ax = drawn.figure.axes[0]
+    ticks = dict(zip([t.get_text() for t in ax.get_yticklabels()], ax.get_yticks(), strict=True))
+    assert ticks == {"thesis": 1, "memory": 0}  # the table's order, top down
+    assert ax.lines[-1].get_xdata()[0] == pytest.approx(200.0)  # the baseline's mean
+    assert drawn.data["final_mean"].tolist() == pytest.approx([200.0, 500.0])
+    res = cli("summary", *runs, "--against", "thesis", "--plot", tmp_path / "fig")
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "fig" / "against-thesis.png").stat().st_size > 5_000
+    assert (tmp_path / "fig" / "against-thesis.csv").is_file()
+    res = cli("summary", *runs, "--plot", tmp_path / "fig")
+    assert res.exit_code == 2 and "--plot: draws the --against table" in res.output

@@ -146,6 +146,39 @@ def hline_band(
     return ax
 
 
+def final_scores(
+    labels: Sequence[str],
+    mean: Sequence[float],
+    lo: Sequence[float],
+    hi: Sequence[float],
+    *,
+    baseline: str,
+    title: str,
+    xlabel: str = "final score",
+) -> Figure:
+    """Each row's final score as a dot with its interval (top to bottom in the given order)
+    and a dashed line at the `baseline` row's mean. Rows are ~0.35 inch each."""
+    n = len(labels)
+    fig = Figure(figsize=(7.0, 1.2 + 0.35 * n), layout="constrained")
+    ax = fig.add_subplot()
+    y = np.arange(n)[::-1]
+    mean, lo, hi = (np.asarray(v, float) for v in (mean, lo, hi))
+    err = np.vstack([mean - np.where(np.isfinite(lo), lo, mean),
+                     np.where(np.isfinite(hi), hi, mean) - mean])  # fmt: skip
+    colours = ["tab:red" if lb == baseline else "tab:blue" for lb in labels]
+    for yi, m, e0, e1, c in zip(y, mean, err[0], err[1], colours, strict=True):
+        ax.errorbar(m, yi, xerr=[[e0], [e1]], fmt="o", color=c, capsize=3, lw=1.5)
+    ax.axvline(mean[list(labels).index(baseline)], color="tab:red", ls="--", lw=1.0,
+               label=f"{baseline} (mean)")  # fmt: skip
+    ax.set_yticks(y, labels, fontsize=TICK_SIZE)
+    ax.set_ylim(-0.7, n - 0.3)
+    ax.grid(axis="x", alpha=0.3)
+    ax.set_xlabel(xlabel, fontsize=LABEL_SIZE)
+    ax.set_title(title, fontsize=TITLE_SIZE)
+    ax.legend(fontsize=TICK_SIZE, loc="lower right")
+    return fig
+
+
 def max_lines(
     ax: Axes | None,
     curves: Mapping[str, tuple[np.ndarray, np.ndarray]],

@@ -102,10 +102,11 @@ def read_evals(run: Run) -> pd.DataFrame:
 def pretrain_offset(run: Run) -> tuple[int, str | None]:
     """Learning steps a finetune run's weights had before it started (Figure 15's shift).
 
-    = the --from pretrain run's methods.pretrain.steps x its number of modules (each
-    module is one phase with its own step counter). If that run.toml is not found (the
-    stored path, or a sibling of this run with the same name), falls back to this run's
-    own config methods.pretrain.steps x its modules and returns a note saying so.
+    = the --from pretrain run's methods.pretrain.steps x the number of its modules this
+    run's agent holds (each module is one phase with its own step counter). If that
+    run.toml is not found (the stored path, or a sibling of this run with the same name),
+    falls back to this run's own config methods.pretrain.steps x its modules and returns
+    a note saying so.
     """
     src = run.meta.get("from")
     if src:
@@ -114,6 +115,8 @@ def pretrain_offset(run: Run) -> tuple[int, str | None]:
                 toml = read_run_toml(cand)
                 if toml.config is not None:
                     modules = toml.run.get("modules") or toml.config.module_names
+                    if run.config is not None:  # a grid row of some of them: its own
+                        modules = [m for m in modules if m in run.config.modules]
                     return toml.config.methods["pretrain"].steps * len(modules), None
     steps = run.config.methods["pretrain"].steps if run.config is not None else None
     where = f"pretrain run {src!r} not found" if src else "no --from run recorded"

@@ -34,7 +34,8 @@ from rich import box
 from rich.table import Table
 from rich.text import Text
 
-from qdcli.analysis import stats
+from qdcli.analysis import plots, stats
+from qdcli.analysis.drawn import Drawn
 from qdcli.analysis.run_data import load_run, run_label
 from qdcli.errors import QdError
 from qdcli.run.folder.logs import EPISODES, EVALS, read_run
@@ -294,7 +295,7 @@ def against(rows: pd.DataFrame, pairs: pd.DataFrame, baseline: str) -> pd.DataFr
     where = rows.iloc[labels.index(baseline)]["eval_map"]
     out = []
     for label, (_, r) in zip(labels, rows.iterrows(), strict=True):
-        if r["eval_map"] != where:
+        if r["eval_map"] != where:  # another map's scores are not comparable
             continue
         poi = lo = hi = math.nan
         for pr in pairs.itertuples():
@@ -308,6 +309,18 @@ def against(rows: pd.DataFrame, pairs: pd.DataFrame, baseline: str) -> pd.DataFr
             "poi": poi, "poi_lo": lo, "poi_hi": hi,
         })  # fmt: skip
     return pd.DataFrame(out)
+
+
+def against_figure(table: pd.DataFrame, baseline: str, eval_map: str) -> Drawn:
+    """`against`'s table drawn: each row's final mean with its 95% CI, the baseline's mean
+    as a line (stem `against-<baseline>`)."""
+    seeds = ", ".join(str(s) for s in sorted(set(table["seeds"])))
+    fig = plots.final_scores(
+        table["label"].tolist(), table["final_mean"], table["final_lo"], table["final_hi"],
+        baseline=baseline,
+        title=f"Final score on {eval_map} (mean, 95% CI across seeds; {seeds} seeds)",
+    )  # fmt: skip
+    return Drawn(f"against-{baseline}", fig, table)
 
 
 def render_against(table: pd.DataFrame, baseline: str, *, fmt: str = "markdown") -> str:

@@ -111,6 +111,14 @@ def summary(
             "(markdown or csv; a run's name as the tables label it).",
         ),
     ] = None,
+    figure: Annotated[
+        Path | None,
+        typer.Option(
+            "--plot",
+            help="With --against: also draw it into this folder (against-<run>.png and "
+            ".svg, its numbers as .csv and .parquet).",
+        ),
+    ] = None,
 ) -> None:
     """Final evaluation per run (mean, IQM, CIs), and P(improvement) between runs.
 
@@ -121,10 +129,20 @@ def summary(
     if fmt not in sm.FORMATS:
         raise QdError(f"--format: expected one of {', '.join(sm.FORMATS)}, got {fmt!r}")
     rows, pairs = sm.summarize(runs or [], ci=ci, seed=seed)
+    if figure is not None and versus is None:
+        raise QdError("--plot: draws the --against table; give --against RUN too")
     if versus is not None:
         table = sm.against(rows, pairs, versus)
         typer.echo(sm.render_against(table, versus, fmt="csv" if fmt == "csv" else "markdown"),
                    nl=False)  # fmt: skip
+        if figure is not None:
+            from qdcli.analysis.drawn import write_drawn
+
+            where = rows.loc[rows["label"] == versus, "eval_map"]
+            eval_map = where.iloc[0] if len(where) else "its map"
+            drawn = sm.against_figure(table, versus, eval_map)
+            files = write_drawn([drawn], figure, ("png", "svg"))
+            typer.echo(f"wrote {len(files)} files: {', '.join(str(f) for f in files)}")
         return
     if fmt == "csv":
         typer.echo(sm.render_csv(rows, pairs), nl=False)
